@@ -1,0 +1,157 @@
+"""Solvers, and the physics of a single filament against known results."""
+import math
+
+import numpy as np
+import pytest
+import scipy.optimize
+import torch
+from scipy.special import ellipe, ellipk
+
+import torchbundle as tb
+
+B, L = 1.0, 1.0
+P_EULER = math.pi ** 2 * B / L ** 2
+
+
+def elastica_shortening(ratio):
+    """Pinned elastica: P/P_cr = 4K(k)²/π², Δ/L = 2(1 - E(k)/K(k)), m = k²."""
+    m = scipy.optimize.brentq(lambda m: 4 * ellipk(m) ** 2 / math.pi ** 2 - ratio, 1e-12, 0.999)
+    return 2 * (1 - ellipe(m) / ellipk(m))
+
+
+def rod(n, load, boundary):
+    lat = tb.CartesianLattice(1, 1, n, L)
+    return tb.Model(lat, [tb.Bending(B, B), tb.AxialLoad(load)], boundary=boundary)
+
+
+def shortening(model, q):
+    return (L - model.positions(q)[0, -1, 0].item()) / L
+
+
+def critical_load(model):
+    """At q = 0 the axial load adds -P r to every diagonal entry of the
+    Hessian, so P_cr = λ_min(H without the load) / r (dense: tiny models only)."""
+    q = torch.zeros(model.state_shape, dtype=torch.float64)
+    H = torch.autograd.functional.hessian(lambda v: model.energy(v.reshape(q.shape)), q.flatten())
+    return torch.linalg.eigvalsh(H)[0].item() / model.lattice.r
+
+
+@pytest.mark.parametrize("method", ["lbfgs", "scipy"])
+def test_below_euler_load_stays_straight(method):
+    model = rod(32, 0.9 * P_EULER, tb.Pinned(1e4))
+    res = tb.minimize(model, model.initial_state(0), method=method, gtol=1e-7)
+    assert bool(res.converged)
+    assert res.q.abs().max().item() < 1e-5
+    assert shortening(model, res.q) < 1e-9
+
+
+@pytest.mark.parametrize("method", ["lbfgs", "scipy", "batched"])
+def test_above_euler_load_buckles_like_the_elastica(method):
+    model = rod(64, 1.1 * P_EULER, tb.Pinned(1e4))
+    res = tb.minimize(model, model.initial_state(0), method=method, gtol=1e-7)
+    assert bool(res.converged), res.message
+    exact = elastica_shortening(1.1)
+    assert shortening(model, res.q) == pytest.approx(exact, rel=0.01)
+
+
+def test_pinned_euler_load_converges_as_n_squared():
+    errs = []
+    for n in (8, 16, 32):
+        pcr = critical_load(rod(n, 0.0, tb.Pinned(1e8)))
+        errs.append(abs(pcr / P_EULER - 1))
+    assert errs[-1] < 2e-3
+    order = np.log2(errs[1] / errs[2])
+    assert 1.8 < order < 2.2
+
+
+def test_clamped_joint_and_pinned_converges_to_four_pi_squared_as_n_squared():
+    target = 4 * P_EULER
+    errs = []
+    for n in (8, 16, 32):
+        errs.append(abs(critical_load(rod(n, 0.0, [tb.ClampedJoint(), tb.Pinned(1e8)])) / target - 1))
+    assert errs[-1] < 5e-3
+    assert 1.8 < np.log2(errs[1] / errs[2]) < 2.2
+
+
+def test_thesis_clamp_converges_to_clamped_length():
+    """The thesis clamp makes the end edges rigid: P_cr -> 4π²B/(L-r)², O(1/n) from 4π²B/L²."""
+    errs_cont, errs_lr = [], []
+    for n in (8, 16, 32):
+        pcr = critical_load(rod(n, 0.0, [tb.Clamped(1e8), tb.Pinned(1e8)]))
+        r = L / n
+        errs_cont.append(abs(pcr / (4 * P_EULER) - 1))
+        errs_lr.append(abs(pcr / (4 * math.pi ** 2 * B / (L - r) ** 2) - 1))
+    assert errs_lr[-1] < 5e-3
+    assert 0.8 < np.log2(errs_cont[1] / errs_cont[2]) < 1.3
+
+
+def test_energy_falls_monotonically():
+    model = rod(32, 1.3 * P_EULER, tb.Pinned(1e3))
+    for method in ("lbfgs", "batched"):
+        res = tb.minimize(model, model.initial_state(1), method=method, gtol=1e-6)
+        h = np.asarray(res.history if method == "lbfgs" else res.history)
+        assert len(h) > 5
+        assert np.all(np.diff(h) <= 1e-12 * np.abs(h[:-1]))
+        assert h[-1] == pytest.approx(model.energy(res.q).item(), rel=1e-12)
+
+
+def test_both_solvers_reach_the_same_minimum_on_a_small_bundle():
+    lat = tb.AxisymmetricLattice(2, 5, 8, 4.0)
+    model = tb.Model(lat, [tb.Bending(1.0, 10.0), tb.Springs(0.1), tb.NonOverlap(1e-3, 1.0), tb.AxialLoad(0.2),
+                           tb.RadialPinchLoad(0.05)], boundary=[tb.Clamped(100.0), tb.Pinned(100.0)])
+    q0 = model.initial_state(0)
+    a = tb.minimize(model, q0, method="lbfgs", gtol=1e-7)
+    b = tb.minimize(model, q0, method="scipy", gtol=1e-7)
+    assert bool(a.converged) and bool(b.converged)
+    assert a.energy.item() == pytest.approx(b.energy.item(), rel=1e-9)
+    assert (model.positions(a.q) - model.positions(b.q)).abs().max().item() < 1e-4
+
+
+def test_batched_solve_matches_sequential():
+    lat = tb.CartesianLattice(1, 1, 16, L)
+    loads = torch.tensor([0.5, 1.2, 1.5], dtype=torch.float64) * P_EULER
+    model = tb.Model(lat, [tb.Bending(B, B), tb.AxialLoad(loads)], boundary=tb.Pinned(1e3))
+    q0 = model.initial_state([0, 1, 2])
+    res = tb.minimize(model, q0, method="lbfgs", gtol=1e-7)
+    assert res.q.shape == q0.shape and res.energy.shape == (3,) and res.converged.all()
+    for s in range(3):
+        single = tb.minimize(model.select(s), q0[s], method="scipy", gtol=1e-7)
+        assert res.energy[s].item() == pytest.approx(single.energy.item(), rel=1e-8)
+
+
+def test_scipy_bridge_with_other_methods():
+    model = rod(16, 1.2 * P_EULER, tb.Pinned(1e3))
+    fun = tb.scipy_objective(model)
+    x0 = model.initial_state(0).numpy().ravel()
+    f, g = fun(x0)
+    assert isinstance(f, float) and g.shape == x0.shape and g.dtype == np.float64
+    out = scipy.optimize.minimize(fun, x0, jac=True, method="trust-krylov", hessp=tb.scipy_hessp(model),
+                                  options=dict(gtol=1e-6))
+    assert out.success
+    ref = tb.minimize(model, model.initial_state(0), method="scipy", gtol=1e-8)
+    assert out.fun == pytest.approx(ref.energy.item(), rel=1e-8)
+
+
+def test_limits_return_best_state_not_converged():
+    model = rod(32, 1.3 * P_EULER, tb.Pinned(1e3))
+    q0 = model.initial_state(0)
+    e0 = model.energy(q0).item()
+    for method in ("lbfgs", "scipy", "batched"):
+        res = tb.minimize(model, q0, method=method, gtol=1e-10, max_iter=5)
+        assert not bool(res.converged)
+        assert "max_iter" in res.message or "stopped" in res.message
+        assert res.energy.item() < e0
+        assert torch.isfinite(res.q).all()
+
+
+def test_bad_solver_arguments():
+    model = rod(8, 1.0, tb.Pinned(10.0))
+    q0 = model.initial_state(0)
+    with pytest.raises(ValueError, match="method must be one of"):
+        tb.minimize(model, q0, method="newton")
+    with pytest.raises(ValueError, match="gtol must be a positive number"):
+        tb.minimize(model, q0, gtol=-1.0)
+    with pytest.raises(ValueError, match="max_iter must be a positive integer"):
+        tb.minimize(model, q0, max_iter=0)
+    with pytest.raises(ValueError, match="q must have shape"):
+        tb.minimize(model, q0[:, :, :-1])

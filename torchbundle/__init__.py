@@ -1,0 +1,23 @@
+"""torchbundle: static shapes of elastic filament bundles under load.
+
+A PyTorch implementation of the discrete-rod bundle model of ``thesis.md``,
+specified exactly in ``MODEL.md``. Build a :class:`Model` from a lattice,
+energy terms and boundary conditions, then :func:`minimize` it.
+"""
+from .boundary import BoundaryCondition, Clamped, ClampedJoint, Pinned
+from .energy import AxialLoad, Bending, EnergyTerm, NonOverlap, PinchLoad, RadialPinchLoad, RotationLoad, Springs
+from .geometry import Geometry, positions, tangents
+from .lattice import AxisymmetricLattice, CartesianLattice, HexagonalLattice, Lattice, TriangulatedLattice
+from .model import Model
+from .solve import IterationInfo, NonFiniteError, Result, grad_rms, minimize, scipy_hessp, scipy_objective
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Lattice", "CartesianLattice", "AxisymmetricLattice", "TriangulatedLattice", "HexagonalLattice",
+    "EnergyTerm", "Bending", "Springs", "NonOverlap", "AxialLoad", "PinchLoad", "RadialPinchLoad", "RotationLoad",
+    "BoundaryCondition", "Pinned", "Clamped", "ClampedJoint",
+    "Model", "Geometry", "tangents", "positions",
+    "minimize", "Result", "IterationInfo", "NonFiniteError", "grad_rms", "scipy_objective", "scipy_hessp",
+    "__version__",
+]

@@ -1,0 +1,59 @@
+"""Argument checks shared by lattices, terms and solvers.
+
+Every public constructor validates its input here, so that bad input fails
+with a ``ValueError``/``TypeError`` that names the argument, instead of an
+IndexError or a NaN deep inside an energy.
+"""
+from __future__ import annotations
+
+import math
+import numbers
+
+import torch
+
+
+def check_int(name: str, value, minimum: int, hint: str = "") -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be an integer, got {value!r} ({type(value).__name__})")
+    value = int(value)
+    if value < minimum:
+        extra = f" {hint}" if hint else ""
+        raise ValueError(f"{name} must be >= {minimum}, got {value}.{extra}")
+    return value
+
+
+def check_positive(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value) or value <= 0:
+        raise ValueError(f"{name} must be finite and > 0, got {value}")
+    return value
+
+
+def as_coefficient(name: str, value, nonnegative: bool) -> torch.Tensor:
+    """A term coefficient as a float64 tensor of batch shape ``()`` or ``(S,)``.
+
+    ``nonnegative`` is for stiffnesses and penalties; loads may have any sign.
+    """
+    if isinstance(value, bool):
+        raise TypeError(f"{name} must be a number or a tensor, got {value!r}")
+    if isinstance(value, torch.Tensor):
+        t = value.detach().clone()
+        if not (t.is_floating_point() or t.dtype in (torch.int32, torch.int64)):
+            raise TypeError(f"{name} must be a real tensor, got dtype {t.dtype}")
+        t = t.to(torch.float64) if not t.is_floating_point() else t
+    elif isinstance(value, numbers.Real):
+        t = torch.tensor(float(value), dtype=torch.float64)
+    else:
+        try:
+            t = torch.as_tensor(value, dtype=torch.float64)
+        except (TypeError, ValueError, RuntimeError):
+            raise TypeError(f"{name} must be a number or a tensor, got {value!r}") from None
+    if t.ndim > 1:
+        raise ValueError(f"{name} must be a scalar or a 1-D tensor of one value per scene, got shape {tuple(t.shape)}")
+    if not bool(torch.isfinite(t).all()):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    if nonnegative and bool((t < 0).any()):
+        raise ValueError(f"{name} must be >= 0 (a stiffness or penalty), got {value!r}")
+    return t

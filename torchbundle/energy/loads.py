@@ -1,0 +1,105 @@
+"""Load potentials (MODEL.md §3, thesis 5.4): axial, pinch, radial pinch, rotation.
+
+Each is the work potential of a dead load: a force ``F`` on a node gives
+``E = -F·u``, with ``u`` the node's displacement from its reference position.
+"""
+from __future__ import annotations
+
+import torch
+
+from ..geometry import Geometry, safe_norm
+from .base import EnergyTerm, per_scene
+
+
+class AxialLoad(EnergyTerm):
+    """Compressive end load (the thesis's "lateral force"):
+    ``E = N_x Σ_f x[f,n]·ê_x``, a force ``-N_x ê_x`` on every end node."""
+
+    name = "axial"
+
+    def __init__(self, force=0.0):
+        super().__init__()
+        self.coefficient("force", force, nonnegative=False, label="force (N_x)")
+
+    def is_zero(self) -> bool:
+        return bool((self.force == 0).all())
+
+    def energy(self, geom: Geometry) -> torch.Tensor:
+        return self.force * geom.x[..., :, -1, 0].sum(-1)
+
+
+class PinchLoad(EnergyTerm):
+    """Inward pinch on the faces of a Cartesian bundle, nodes ``k = 1..n``:
+    ``E = N_y (Σ_right u_y - Σ_left u_y) + N_z (Σ_top u_z - Σ_bottom u_z)``."""
+
+    name = "pinch"
+    supports = ("cartesian",)
+
+    def __init__(self, force_y=0.0, force_z=0.0):
+        super().__init__()
+        self.coefficient("force_y", force_y, nonnegative=False, label="force_y (N_y)")
+        self.coefficient("force_z", force_z, nonnegative=False, label="force_z (N_z)")
+
+    def is_zero(self) -> bool:
+        return bool((self.force_y == 0).all() and (self.force_z == 0).all())
+
+    def energy(self, geom: Geometry) -> torch.Tensor:
+        lat = geom.lattice
+        u = geom.x[..., 1:, :] - lat.base[:, None, :]  # (..., F, n, 3)
+        sy = (u[..., 1].sum(-1) * lat.face_y).sum(-1)
+        sz = (u[..., 2].sum(-1) * lat.face_z).sum(-1)
+        return self.force_y * sy + self.force_z * sz
+
+
+def radial_distance(x: torch.Tensor, axis: torch.Tensor) -> torch.Tensor:
+    """``ρ``: distance of nodes (..., 3) from the bundle axis through ``axis``
+    (y, z), parallel to x; finite gradient at ``ρ = 0``."""
+    return safe_norm(x[..., 1:] - axis)
+
+
+class RadialPinchLoad(EnergyTerm):
+    """Inward radial pinch on the outer boundary, nodes ``k = 1..n``:
+    ``E = N_p Σ_{f∈boundary} Σ_k (ρ[f,k] - ρ[f,0])``."""
+
+    name = "radial_pinch"
+    supports = ("axisymmetric", "triangulated")
+
+    def __init__(self, force=0.0):
+        super().__init__()
+        self.coefficient("force", force, nonnegative=False, label="force (N_p)")
+
+    def is_zero(self) -> bool:
+        return bool((self.force == 0).all())
+
+    def bind(self, lattice) -> None:
+        super().bind(lattice)
+        self.register_buffer("index", torch.nonzero(lattice.boundary).flatten())
+
+    def energy(self, geom: Geometry) -> torch.Tensor:
+        lat = geom.lattice
+        xb = geom.x[..., self.index, :, :]
+        rho = radial_distance(xb, lat.axis)  # (..., B, n+1)
+        rho0 = radial_distance(lat.base[self.index], lat.axis)
+        return self.force * (rho[..., 1:] - rho0[:, None]).sum((-1, -2))
+
+
+class RotationLoad(EnergyTerm):
+    """Counter-clockwise tangential force about +x on boundary filaments:
+    ``E = -N_rot Σ_f Σ_{k=1..n} ê_f·(x[f,k] - base[f])`` (``ê_f`` from the lattice)."""
+
+    name = "rotation"
+
+    def __init__(self, force=0.0):
+        super().__init__()
+        self.coefficient("force", force, nonnegative=False, label="force (N_rot)")
+
+    def is_zero(self) -> bool:
+        return bool((self.force == 0).all())
+
+    def energy(self, geom: Geometry) -> torch.Tensor:
+        lat = geom.lattice
+        u = geom.x[..., 1:, :] - lat.base[:, None, :]
+        return -self.force * (u.sum(-2) * lat.tangent).sum((-1, -2))
+
+
+__all__ = ["AxialLoad", "PinchLoad", "RadialPinchLoad", "RotationLoad", "radial_distance", "per_scene"]

@@ -1,0 +1,60 @@
+"""Straight and diagonal springs between neighbouring filaments (MODEL.md §3, thesis 5.2)."""
+from __future__ import annotations
+
+import torch
+
+from ..geometry import Geometry
+from .base import EnergyTerm
+
+
+def spring_layout(pairs: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Flat node indices ``f*(n+1)+k`` of every spring's two ends.
+
+    Returns (straight, diagonal), each (S, 2). Straight springs at ``k = 0``
+    join two fixed nodes, so they are constant and left out.
+    """
+    a, b = pairs[:, 0:1], pairs[:, 1:2]
+    N = n + 1
+    k = torch.arange(n + 1, device=pairs.device)
+    straight = torch.stack((a * N + k[1:], b * N + k[1:]), dim=-1).reshape(-1, 2)
+    up = torch.stack((a * N + k[:-1], b * N + k[1:]), dim=-1).reshape(-1, 2)     # |x[b,k+1] - x[a,k]|
+    down = torch.stack((a * N + k[1:], b * N + k[:-1]), dim=-1).reshape(-1, 2)   # |x[b,k-1] - x[a,k]|
+    return straight, torch.cat((up, down), dim=0)
+
+
+def spring_strain_sq(x_flat: torch.Tensor, ends: torch.Tensor, d0: torch.Tensor) -> torch.Tensor:
+    """``((d - d0)/d0)²`` per spring, (..., S), from nodes (..., F*(n+1), 3)."""
+    d = torch.linalg.vector_norm(x_flat[..., ends[:, 1], :] - x_flat[..., ends[:, 0], :], dim=-1)
+    return ((d - d0) / d0) ** 2
+
+
+class Springs(EnergyTerm):
+    """``Σ g(d, d0)``, ``g = (K/2)((d - d0)/d0)²``, over straight springs
+    ``|x[b,k] - x[a,k]|`` and diagonal springs ``|x[b,k±1] - x[a,k]|``
+    (stiffness ``k_diag``, default ``k``) for every lattice pair ``(a, b)``.
+    ``d0`` is the same distance in the reference state."""
+
+    name = "springs"
+
+    def __init__(self, k=1e-4, k_diag=None):
+        super().__init__()
+        self.coefficient("k", k, nonnegative=True, label="k")
+        self.coefficient("k_diag", k if k_diag is None else k_diag, nonnegative=True, label="k_diag")
+
+    def is_zero(self) -> bool:
+        return bool((self.k == 0).all() and (self.k_diag == 0).all())
+
+    def bind(self, lattice) -> None:
+        super().bind(lattice)
+        straight, diagonal = spring_layout(lattice.pairs, lattice.n)
+        x0 = lattice.reference_positions().reshape(-1, 3)
+        self.register_buffer("straight", straight)
+        self.register_buffer("diagonal", diagonal)
+        self.register_buffer("d0_straight", torch.linalg.vector_norm(x0[straight[:, 1]] - x0[straight[:, 0]], dim=-1))
+        self.register_buffer("d0_diagonal", torch.linalg.vector_norm(x0[diagonal[:, 1]] - x0[diagonal[:, 0]], dim=-1))
+
+    def energy(self, geom: Geometry) -> torch.Tensor:
+        x = geom.x.flatten(-3, -2)
+        e_s = spring_strain_sq(x, self.straight, self.d0_straight).sum(-1)
+        e_d = spring_strain_sq(x, self.diagonal, self.d0_diagonal).sum(-1)
+        return 0.5 * (self.k * e_s + self.k_diag * e_d)

@@ -1,0 +1,371 @@
+"""Energy minimisation (MODEL.md §5): torch L-BFGS, SciPy L-BFGS-B, and a
+batched L-BFGS with one history, step length and convergence test per scene.
+
+All stop on the gradient RMS over all angles ``≤ gtol``. None of them ever
+returns a non-finite state: the best finite state seen is kept.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import torch
+
+from .model import Model
+
+METHODS = ("lbfgs", "scipy", "batched")
+
+
+@dataclass
+class IterationInfo:
+    """Passed to a ``callback`` after each iteration (batched: per batch step)."""
+
+    iteration: int
+    energy: float | torch.Tensor
+    grad_rms: float | torch.Tensor
+    elapsed: float
+    evaluations: int
+
+
+@dataclass
+class Result:
+    """The outcome of :func:`minimize`. For a batch of S scenes, ``q`` is
+    (S, 2, F, n) and ``energy``, ``grad_rms``, ``converged``, ``iterations``
+    are (S,) tensors; ``energies`` maps names to (S,) tensors."""
+
+    q: torch.Tensor
+    energy: torch.Tensor
+    energies: dict
+    grad_rms: torch.Tensor
+    converged: torch.Tensor
+    iterations: torch.Tensor
+    evaluations: int
+    wall_time: float
+    message: str
+    method: str
+    history: list = field(default_factory=list)
+
+    # SciPy OptimizeResult names, for users of the bridge.
+    @property
+    def x(self):
+        return self.q
+
+    @property
+    def fun(self):
+        return self.energy
+
+    @property
+    def success(self):
+        return self.converged
+
+    @property
+    def nit(self):
+        return self.iterations
+
+    @property
+    def nfev(self):
+        return self.evaluations
+
+    def __repr__(self) -> str:
+        def fmt(v):
+            if isinstance(v, torch.Tensor) and v.numel() == 1:
+                return str(bool(v)) if v.dtype == torch.bool else f"{v.item():.10g}"
+            return (
+                f"<{tuple(v.shape)}>" if isinstance(v, torch.Tensor) else repr(v))
+        return (f"Result(method={self.method!r}, energy={fmt(self.energy)}, grad_rms={fmt(self.grad_rms)}, "
+                f"converged={fmt(self.converged)}, iterations={fmt(self.iterations)}, "
+                f"evaluations={self.evaluations}, wall_time={self.wall_time:.3g}s, message={self.message!r})")
+
+
+class NonFiniteError(FloatingPointError):
+    """The energy or gradient became non-finite at the starting state, or the
+    solver could make no finite progress. ``.result`` holds the last finite state."""
+
+    def __init__(self, message: str, result: Result | None = None):
+        super().__init__(message)
+        self.result = result
+
+
+def grad_rms(g: torch.Tensor) -> torch.Tensor:
+    """RMS of the gradient over all angles of each scene, (...)."""
+    return torch.sqrt((g * g).mean(dim=(-1, -2, -3)))
+
+
+class _Converged(Exception):
+    pass
+
+
+class _Stalled(Exception):
+    pass
+
+
+class _Tracker:
+    """Records evaluations of one scene: the best finite state, convergence."""
+
+    def __init__(self, gtol: float, time_limit: float | None, t0: float):
+        self.gtol, self.time_limit, self.t0 = gtol, time_limit, t0
+        self.best_q = None
+        self.best_e = math.inf
+        self.best_g = None
+        self.evals = 0
+        self.nonfinite = 0
+        self.timed_out = False
+
+    def record(self, q: torch.Tensor, e: torch.Tensor, g: torch.Tensor) -> None:
+        self.evals += 1
+        ef = float(e.detach())
+        if math.isfinite(ef) and bool(torch.isfinite(g).all()):
+            if ef <= self.best_e:
+                self.best_q, self.best_e, self.best_g = q.detach().clone(), ef, g.detach().clone()
+            if float(grad_rms(g)) <= self.gtol:
+                self.best_q, self.best_e, self.best_g = q.detach().clone(), ef, g.detach().clone()
+                raise _Converged
+        else:
+            self.nonfinite += 1
+        if self.time_limit is not None and time.perf_counter() - self.t0 > self.time_limit:
+            self.timed_out = True
+            raise _Converged
+
+
+def scipy_objective(model: Model, shape=None, *, counter: list | None = None) -> Callable:
+    """The numpy <-> torch bridge: ``fun(x) -> (f, g)`` for SciPy with ``jac=True``.
+
+    ``x`` is the flattened (C order) state of shape ``shape`` (default
+    ``model.state_shape``); ``f`` is a float and ``g`` a float64 array.
+    Pass it to any ``scipy.optimize.minimize`` method that takes a gradient.
+    """
+    shape = tuple(model.state_shape if shape is None else shape)
+
+    def fun(x):
+        q = torch.as_tensor(np.asarray(x, dtype=np.float64).reshape(shape), dtype=model.dtype, device=model.device)
+        e, g = model.energy_and_grad(q)
+        if counter is not None:
+            counter[0] += 1
+        return float(e.sum()), g.detach().cpu().numpy().astype(np.float64).ravel()
+
+    return fun
+
+
+def scipy_hessp(model: Model, shape=None) -> Callable:
+    """``hessp(x, p) -> H p`` by double backward, for SciPy's Newton-Krylov methods."""
+    shape = tuple(model.state_shape if shape is None else shape)
+
+    def hessp(x, p):
+        q = torch.as_tensor(np.asarray(x).reshape(shape), dtype=model.dtype, device=model.device).requires_grad_(True)
+        v = torch.as_tensor(np.asarray(p).reshape(shape), dtype=model.dtype, device=model.device)
+        with torch.enable_grad():
+            (g,) = torch.autograd.grad(model.energy(q).sum(), q, create_graph=True)
+            (hv,) = torch.autograd.grad((g * v).sum(), q)
+        return hv.detach().cpu().numpy().astype(np.float64).ravel()
+
+    return hessp
+
+
+def minimize(model: Model, q0, method: str = "lbfgs", gtol: float = 1e-5, max_iter: int = 10000,
+             time_limit: float | None = None, history_size: int = 10, callback: Callable | None = None,
+             on_nonfinite: str = "raise") -> Result:
+    """Minimise ``model.energy`` from ``q0``.
+
+    Args:
+        model: the :class:`Model`.
+        q0: (2, F, n) for one scene, or (S, 2, F, n) for a batch.
+        method: ``"lbfgs"`` (torch.optim.LBFGS with strong Wolfe line search;
+            a batch is solved by the batched L-BFGS), ``"scipy"`` (SciPy
+            L-BFGS-B through :func:`scipy_objective`; a batch scene by scene),
+            or ``"batched"`` (the batched L-BFGS, also for one scene).
+        gtol: converged when the gradient RMS over all angles is ``≤ gtol``.
+        max_iter: iteration limit (per scene).
+        time_limit: wall-clock limit in seconds; the best state so far is
+            returned, marked not converged.
+        history_size: L-BFGS memory.
+        callback: called with an :class:`IterationInfo` after each iteration.
+        on_nonfinite: ``"raise"`` raises :class:`NonFiniteError` (carrying the
+            last finite state) when the start is non-finite or no finite
+            progress is possible; ``"return"`` returns that state, not converged.
+
+    Returns:
+        :class:`Result`.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if not isinstance(model, Model):
+        raise TypeError(f"model must be a torchbundle Model, got {type(model).__name__}")
+    if on_nonfinite not in ("raise", "return"):
+        raise ValueError(f"on_nonfinite must be 'raise' or 'return', got {on_nonfinite!r}")
+    if not (isinstance(gtol, (int, float)) and gtol > 0 and math.isfinite(gtol)):
+        raise ValueError(f"gtol must be a positive number, got {gtol!r}")
+    if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
+        raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
+    if time_limit is not None and not (time_limit > 0):
+        raise ValueError(f"time_limit must be positive seconds or None, got {time_limit!r}")
+    if isinstance(q0, np.ndarray):
+        q0 = torch.as_tensor(q0, dtype=model.dtype, device=model.device)
+    model.check_state(q0)
+    if q0.ndim > 4:
+        raise ValueError(f"q0 must be (2, F, n) or (S, 2, F, n), got {tuple(q0.shape)}")
+    S = model.batch_size()
+    if q0.ndim == 3 and S is not None:
+        q0 = q0.expand((S,) + q0.shape).clone()
+    if q0.ndim == 4 and S is not None and q0.shape[0] != S:
+        raise ValueError(f"q0 has {q0.shape[0]} scenes but the coefficients have {S}")
+    kw = dict(gtol=gtol, max_iter=max_iter, time_limit=time_limit, history_size=history_size,
+              callback=callback, on_nonfinite=on_nonfinite)
+    if q0.ndim == 4 or method == "batched":
+        if method == "scipy":
+            return _scipy_batch(model, q0, **kw)
+        from .batched import batched_lbfgs
+        batched = q0.ndim == 4
+        res = batched_lbfgs(model, q0 if batched else q0[None], **kw)
+        return res if batched else _unbatch(res)
+    if method == "scipy":
+        return _scipy(model, q0, **kw)
+    return _torch_lbfgs(model, q0, **kw)
+
+
+def _finish(model, tracker: _Tracker, q0, converged, iterations, t0, message, method, history, on_nonfinite):
+    if tracker.best_q is None:
+        res = Result(q=q0.detach().clone(), energy=torch.tensor(math.nan), energies={}, grad_rms=torch.tensor(math.nan),
+                     converged=torch.tensor(False), iterations=torch.tensor(iterations), evaluations=tracker.evals,
+                     wall_time=time.perf_counter() - t0,
+                     message="the energy or its gradient is not finite at the initial state", method=method,
+                     history=history)
+        if on_nonfinite == "raise":
+            raise NonFiniteError(res.message + " (check the loads and the state q0)", res)
+        return res
+    q = tracker.best_q
+    with torch.no_grad():
+        energies = {k: v.detach() for k, v in model.energies(q).items()}
+    return Result(q=q, energy=torch.tensor(tracker.best_e, dtype=model.dtype), energies=energies,
+                  grad_rms=grad_rms(tracker.best_g).detach(), converged=torch.tensor(bool(converged)),
+                  iterations=torch.tensor(iterations), evaluations=tracker.evals,
+                  wall_time=time.perf_counter() - t0, message=message, method=method, history=history)
+
+
+def _torch_lbfgs(model, q0, *, gtol, max_iter, time_limit, history_size, callback, on_nonfinite):
+    t0 = time.perf_counter()
+    tracker = _Tracker(gtol, time_limit, t0)
+    param = torch.nn.Parameter(q0.detach().clone())
+    # torch's own tolerances are disabled (its test is max-abs, MODEL.md §5
+    # asks for RMS): convergence, stalls and time limits are caught in the closure.
+    opt = torch.optim.LBFGS([param], lr=1, max_iter=max_iter, max_eval=3 * max_iter + 25, tolerance_grad=0.0,
+                            tolerance_change=0.0, history_size=history_size, line_search_fn="strong_wolfe")
+    history: list = []
+    huge = torch.tensor(torch.finfo(param.dtype).max / 4, dtype=param.dtype)
+    stall = {"best": math.inf, "since": 0}
+
+    def n_iter():
+        return opt.state[param].get("n_iter", 0) if param in opt.state else 0
+
+    def closure():
+        opt.zero_grad()
+        e = model.energy(param)
+        if not torch.isfinite(e):
+            # A line-search trial left the finite region: a huge finite value
+            # makes it backtrack. The state is never stored.
+            tracker.nonfinite += 1
+            tracker.evals += 1
+            param.grad = torch.zeros_like(param)
+            if tracker.best_q is None:
+                raise _Stalled
+            return huge
+        e.backward()
+        it = n_iter()
+        tracker.record(param, e, param.grad)
+        if len(history) < it:
+            history.append(tracker.best_e)
+            if callback is not None:
+                callback(IterationInfo(it, tracker.best_e, float(grad_rms(tracker.best_g)), time.perf_counter() - t0,
+                                       tracker.evals))
+        if tracker.best_e < stall["best"] - 1e-15 * abs(stall["best"] if math.isfinite(stall["best"]) else 0):
+            stall["best"], stall["since"] = tracker.best_e, 0
+        else:
+            stall["since"] += 1
+            if stall["since"] > 100:
+                raise _Stalled
+        return e
+
+    converged = False
+    try:
+        opt.step(closure)
+        message = (f"reached max_iter={max_iter} (gradient RMS above gtol)" if n_iter() >= max_iter
+                   else "stopped: the line search could make no progress (gradient RMS above gtol)")
+    except _Converged:
+        converged = not tracker.timed_out
+        message = "converged: gradient RMS <= gtol" if converged else f"reached time_limit={time_limit}s"
+    except _Stalled:
+        message = "stopped: no decrease in 100 evaluations (gradient RMS above gtol)"
+    if tracker.best_q is not None:
+        history.append(tracker.best_e)
+    return _finish(model, tracker, q0, converged, n_iter(), t0, message, "lbfgs", history, on_nonfinite)
+
+
+def _scipy(model, q0, *, gtol, max_iter, time_limit, history_size, callback, on_nonfinite):
+    import scipy.optimize
+
+    t0 = time.perf_counter()
+    tracker = _Tracker(gtol, time_limit, t0)
+    fun = scipy_objective(model, q0.shape)
+    shape = q0.shape
+    history: list = []
+    big = float(np.finfo(np.float64).max) / 4
+
+    def tracked(x):
+        f, g = fun(x)
+        q = torch.as_tensor(x.reshape(shape), dtype=model.dtype)
+        if not (math.isfinite(f) and np.isfinite(g).all()):
+            tracker.nonfinite += 1
+            tracker.evals += 1
+            return big, np.zeros_like(g)
+        tracker.record(q, torch.tensor(f, dtype=torch.float64), torch.as_tensor(g.reshape(shape)))
+        return f, g
+
+    it = [0]
+
+    def cb(xk):
+        it[0] += 1
+        history.append(tracker.best_e)
+        if callback is not None:
+            callback(IterationInfo(it[0], tracker.best_e, float(grad_rms(tracker.best_g)), time.perf_counter() - t0,
+                                   tracker.evals))
+
+    converged, message = False, ""
+    try:
+        out = scipy.optimize.minimize(tracked, q0.detach().cpu().numpy().astype(np.float64).ravel(), jac=True,
+                                      method="L-BFGS-B", callback=cb,
+                                      options=dict(maxiter=max_iter, maxfun=max(50 * max_iter, 15000), maxcor=history_size,
+                                                   gtol=0.0, ftol=0.0))
+        message = f"scipy stopped before gtol: {out.message}"
+    except _Converged:
+        converged = not tracker.timed_out
+        message = "converged: gradient RMS <= gtol" if converged else f"reached time_limit={time_limit}s"
+    return _finish(model, tracker, q0, converged, it[0], t0, message, "scipy", history, on_nonfinite)
+
+
+def _stack(results: list[Result], method: str, t0: float) -> Result:
+    keys = results[0].energies.keys()
+    return Result(q=torch.stack([r.q for r in results]), energy=torch.stack([r.energy for r in results]),
+                  energies={k: torch.stack([r.energies[k] for r in results]) for k in keys},
+                  grad_rms=torch.stack([r.grad_rms for r in results]),
+                  converged=torch.stack([r.converged for r in results]),
+                  iterations=torch.stack([r.iterations for r in results]),
+                  evaluations=sum(r.evaluations for r in results), wall_time=time.perf_counter() - t0,
+                  message="; ".join(sorted({r.message for r in results})), method=method,
+                  history=[r.history for r in results])
+
+
+def _scipy_batch(model, q0, **kw):
+    t0 = time.perf_counter()
+    S = q0.shape[0]
+    batched = model.batch_size() is not None
+    results = [_scipy(model.select(s) if batched else model, q0[s], **kw) for s in range(S)]
+    return _stack(results, "scipy", t0)
+
+
+def _unbatch(res: Result) -> Result:
+    return Result(q=res.q[0], energy=res.energy[0], energies={k: v[0] for k, v in res.energies.items()},
+                  grad_rms=res.grad_rms[0], converged=res.converged[0], iterations=res.iterations[0],
+                  evaluations=res.evaluations, wall_time=res.wall_time, message=res.message, method=res.method,
+                  history=res.history[0])
