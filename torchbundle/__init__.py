@@ -10,6 +10,7 @@ from .geometry import Geometry, positions, tangents
 from .lattice import AxisymmetricLattice, CartesianLattice, HexagonalLattice, Lattice, TriangulatedLattice
 from .model import Model
 from .solve import IterationInfo, NonFiniteError, Result, grad_rms, minimize, scipy_hessp, scipy_objective
+from .io import load_result
 
 __version__ = "0.1.0"
 
@@ -19,5 +20,5 @@ __all__ = [
     "BoundaryCondition", "Pinned", "Clamped", "ClampedJoint",
     "Model", "Geometry", "tangents", "positions",
     "minimize", "Result", "IterationInfo", "NonFiniteError", "grad_rms", "scipy_objective", "scipy_hessp",
-    "__version__",
+    "load_result", "__version__",
 ]

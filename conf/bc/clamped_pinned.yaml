@@ -1,0 +1,2 @@
+# Clamped and pinned together (MODEL.md §4).
+kind: clamped_pinned

@@ -1,0 +1,8 @@
+# l rows (z) by m columns (y) of filaments (MODEL.md §2); the outer frame is stiff.
+kind: cartesian
+l: 5
+m: 5
+n: 40
+length: 24.0
+width: 1.0
+height: 1.0

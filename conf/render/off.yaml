@@ -1,0 +1,2 @@
+# No PNG renders (the .vtm for ParaView is still written).
+enabled: false

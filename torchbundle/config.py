@@ -1,0 +1,157 @@
+"""Typed schemas of the command line's configuration, in Hydra's ConfigStore.
+
+``conf/config.yaml`` starts its defaults list with ``torchbundle_schema``
+(:class:`Config`), so every group option and override is merged into these
+dataclasses: ``lattice.n=abc`` or a misspelt key fails at start-up with
+Hydra's own message, not deep inside a solve.
+
+The values of a scene (material, lattice sizes, loads) live in the YAML
+files under ``conf/``, once; the schema marks the ones every scene must
+set as required (``???``) and gives neutral defaults (zero loads, unit
+widths) for the rest.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Dict, List, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+LATTICE_KINDS = ("cartesian", "axisymmetric", "triangulated")
+BC_KINDS = ("clamped", "pinned", "clamped_pinned")
+CLAMPS = ("penalty", "joint")
+DTYPES = ("float64", "float32")
+
+
+@dataclass
+class LatticeConfig:
+    """The cross-section (MODEL.md §2). ``l`` rows/rings by ``m`` columns/angles,
+    ``n`` edges of a filament, ``length`` L. ``width``/``height`` are read by the
+    Cartesian lattice, ``radius`` by the axisymmetric one, ``points_file`` (a CSV
+    of ``y, z`` rows, optionally a third 0/1 ``stiff`` column) by the triangulated one."""
+
+    kind: str = MISSING
+    l: int = MISSING
+    m: int = MISSING
+    n: int = MISSING
+    length: float = MISSING
+    width: float = 1.0
+    height: float = 1.0
+    radius: float = 1.0
+    points_file: Optional[str] = None
+
+
+@dataclass
+class LoadsConfig:
+    """Loads with the thesis's symbols (MODEL.md §3): axial ``nx`` (compressive),
+    pinch ``ny``, ``nz`` (Cartesian only), radial pinch ``np`` (axisymmetric and
+    triangulated), rotation ``nrot``. A zero load is not assembled."""
+
+    nx: float = 0.0
+    ny: float = 0.0
+    nz: float = 0.0
+    np: float = 0.0
+    nrot: float = 0.0
+
+
+@dataclass
+class MaterialConfig:
+    """Stiffnesses and penalties (MODEL.md §3–4): bending ``b_int``/``b_ext``,
+    springs ``k`` (diagonals ``k_diag``, default ``k``), non-overlap ``c1``,
+    ``c2`` (``signed`` tetrahedron volumes), end penalty ``c3``."""
+
+    b_int: float = MISSING
+    b_ext: float = MISSING
+    k: float = MISSING
+    c1: float = MISSING
+    c2: float = MISSING
+    c3: float = MISSING
+    k_diag: Optional[float] = None
+    signed: bool = True
+
+
+@dataclass
+class BCConfig:
+    """Far-end conditions (MODEL.md §4). ``kind``: clamped, pinned or
+    clamped_pinned. ``clamp``: ``penalty`` (the thesis's ``Clamped(c3)``) or
+    ``joint`` (``ClampedJoint``, O(1/n²) Euler loads). ``twist``: the pinned
+    end cross-section's prescribed rotation angle about +x (radians)."""
+
+    kind: str = MISSING
+    clamp: str = "penalty"
+    twist: float = 0.0
+
+
+@dataclass
+class SolverConfig:
+    """:func:`torchbundle.minimize` settings (MODEL.md §5), and how often the
+    progress is logged (every ``log_every`` iterations or ``log_seconds``)."""
+
+    method: str = "lbfgs"
+    gtol: float = 1e-5
+    max_iter: int = 10000
+    time_limit: Optional[float] = None
+    history_size: int = 10
+    amplitude: float = 0.05
+    log_every: int = 200
+    log_seconds: float = 10.0
+
+
+@dataclass
+class RenderConfig:
+    """Off-screen PyVista renders (side and end view). ``field``: the point
+    field the tubes are coloured by (``curvature``, ``displacement``,
+    ``radial_displacement``, ``x``). Stiff filaments are drawn grey and
+    translucent; ``hide_stiff_in_end_view`` leaves them out of the end view
+    (thesis Figure 6.4). ``tube_radius`` None: a fraction of the spacing."""
+
+    enabled: bool = True
+    field: str = "curvature"
+    hide_stiff_in_end_view: bool = True
+    cmap: str = "viridis"
+    stiff_opacity: float = 0.35
+    tube_radius: Optional[float] = None
+    side_size: List[int] = dataclasses.field(default_factory=lambda: [1600, 500])
+    end_size: List[int] = dataclasses.field(default_factory=lambda: [700, 700])
+
+
+@dataclass
+class Config:
+    """The whole run. ``job``: ``"solve"`` solves the scene; anything else is a
+    dotted path to ``fn(cfg, outdir: pathlib.Path) -> dict`` that runs instead
+    (an analysis job), with free-form ``params``. ``terms``: extra energy
+    terms, each a ``{_target_: pkg.MyTerm, ...}`` node instantiated by Hydra and
+    appended to the model. ``resume``: skip a scene whose ``summary.json``
+    (a complete run of the same config) is already in its output dir.
+    ``outdir``: where outputs go when there is no Hydra run dir (tests)."""
+
+    lattice: LatticeConfig = dataclasses.field(default_factory=LatticeConfig)
+    loads: LoadsConfig = dataclasses.field(default_factory=LoadsConfig)
+    material: MaterialConfig = dataclasses.field(default_factory=MaterialConfig)
+    bc: BCConfig = dataclasses.field(default_factory=BCConfig)
+    solver: SolverConfig = dataclasses.field(default_factory=SolverConfig)
+    render: RenderConfig = dataclasses.field(default_factory=RenderConfig)
+    seed: int = 0
+    name: str = "scene"
+    dtype: str = "float64"
+    job: str = "solve"
+    params: Dict[str, Any] = dataclasses.field(default_factory=dict)
+    terms: List[Any] = dataclasses.field(default_factory=list)
+    threads: int = 1
+    resume: bool = True
+    outdir: Optional[str] = None
+
+
+SCHEMA_NAME = "torchbundle_schema"
+
+
+def register() -> ConfigStore:
+    """Store :class:`Config` as ``torchbundle_schema`` (idempotent)."""
+    cs = ConfigStore.instance()
+    cs.store(name=SCHEMA_NAME, node=Config)
+    return cs
+
+
+register()
