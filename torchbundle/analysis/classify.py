@@ -1,0 +1,213 @@
+"""What a configuration is doing: one behaviour label per scene (thesis 6.1, 8.1-8.2).
+
+Labels, checked in this order (the first that applies wins):
+
+``breakthrough``
+    Some spoke of filaments breaks through the boundary (thesis 8.2.2,
+    :func:`~torchbundle.analysis.measures.breakthrough`).
+``torsional_buckling``
+    Interior filaments are buckled (below) and most of them buckle in the
+    tangential direction (thesis 8.2.1). ``alternating`` says whether
+    consecutive rings turn in opposite directions.
+``internal_buckling``
+    Interior filaments are buckled, not mainly tangentially (thesis 6.1.1).
+``rotated``
+    The cross-sections turn about the axis (thesis 6.2): ``|mean twist|``
+    above a threshold, without buckling.
+``pinched``
+    The boundary moved inward (thesis 8.1).
+``straight``
+    None of these.
+
+"Buckled" uses the non-affine deflection
+(:func:`~torchbundle.analysis.measures.nonaffine_deflection`): a uniform
+pinch or a rigid twist of the cross-section is not buckling, filaments
+deflecting on their own are. The interior filaments are those off the
+lattice's boundary (all of them when every filament is on the boundary,
+e.g. a single filament).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields
+
+import torch
+
+from ..model import Model
+from . import measures as M
+
+LABELS = ("straight", "pinched", "internal_buckling", "breakthrough", "torsional_buckling", "rotated")
+
+
+@dataclass
+class Thresholds:
+    """The thresholds of :func:`classify` (all dimensionless).
+
+    Attributes:
+        buckle: a filament is buckled when its largest non-affine deflection
+            exceeds ``buckle · L`` (default 0.005: 0.12 for L = 24).
+        tangential: torsional when at least this fraction of the buckled
+            interior filaments has its largest deflection mainly tangential
+            (``|d·ê_t| > |d·ê_r|``; default 0.6).
+        rotation: rotated when ``|mean_k ψ_k|`` (:func:`~torchbundle.analysis.measures.global_twist`)
+            is at least this many radians (default 0.02).
+        pinch: pinched when the largest relative inward boundary
+            displacement over the layers (:func:`~torchbundle.analysis.measures.pinch_depth`)
+            is at least this (default 0.01, i.e. 1% of the radius / half width).
+        breakthrough_margin: a spoke breaks through when every filament's mean
+            radius exceeds its reference by this relative margin (default
+            1e-3; 0 is the thesis's literal ``>``, which rounding noise of an
+            undeformed state can meet).
+        handedness: a ring has a handedness when its mean tangential
+            deflection exceeds ``handedness · L`` (default 1e-4).
+    """
+
+    buckle: float = 0.005
+    tangential: float = 0.6
+    rotation: float = 0.02
+    pinch: float = 0.01
+    breakthrough_margin: float = 1e-3
+    handedness: float = 1e-4
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"thresholds: {f.name} must be a finite number >= 0, got {v!r}")
+            setattr(self, f.name, float(v))
+
+
+@dataclass
+class Classification:
+    """The outcome of :func:`classify`, one entry per scene.
+
+    labels: list of S labels (from ``LABELS``); alternating: list of S bools
+    (rings of alternating handedness; meaningful for ``torsional_buckling``);
+    measures: list of S dicts of JSON-serialisable numbers behind the labels;
+    thresholds: the :class:`Thresholds` used; batched: whether q had a batch dimension.
+    """
+
+    labels: list
+    alternating: list
+    measures: list
+    thresholds: Thresholds
+    batched: bool = False
+    _extra: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def label(self) -> str:
+        """The label of an unbatched (single-scene) classification."""
+        if self.batched:
+            raise ValueError("classification of a batch: use .labels (one per scene)")
+        return self.labels[0]
+
+    def scene(self, s: int = 0) -> dict:
+        """``{"label", "alternating", "measures", "thresholds"}`` of scene s, JSON-serialisable."""
+        return {"label": self.labels[s], "alternating": bool(self.alternating[s]), "measures": self.measures[s],
+                "thresholds": asdict(self.thresholds)}
+
+    def to_dict(self) -> dict:
+        """JSON-serialisable: the scene dict, or ``{"scenes": [...]}`` for a batch."""
+        if not self.batched:
+            return self.scene(0)
+        return {"scenes": [self.scene(s) for s in range(len(self.labels))]}
+
+
+def _alternating(signs: list[int]) -> bool:
+    nz = [s for s in signs if s != 0]
+    return len(nz) >= 2 and all(a == -b for a, b in zip(nz[:-1], nz[1:]))
+
+
+def classify(model: Model, q: torch.Tensor, thresholds: Thresholds | None = None, **overrides) -> Classification:
+    """Label the behaviour of state ``q`` and return the measures behind it.
+
+    Args:
+        model: the :class:`~torchbundle.Model` (its lattice is used).
+        q: (2, F, n) or (S, 2, F, n) solved states.
+        thresholds: a :class:`Thresholds`; keyword ``overrides`` replace single
+            fields (``classify(model, q, buckle=0.01)``).
+
+    Returns:
+        :class:`Classification` (``.label`` for one scene, ``.labels`` for a batch).
+    """
+    if not isinstance(model, Model):
+        raise TypeError(f"model must be a torchbundle Model, got {type(model).__name__}")
+    if thresholds is None:
+        thresholds = Thresholds()
+    elif not isinstance(thresholds, Thresholds):
+        raise TypeError(f"thresholds must be a Thresholds, got {type(thresholds).__name__}")
+    if overrides:
+        names = {f.name for f in fields(Thresholds)}
+        bad = sorted(set(overrides) - names)
+        if bad:
+            raise TypeError(f"unknown threshold(s) {bad}; Thresholds has {sorted(names)}")
+        thresholds = Thresholds(**{**asdict(thresholds), **overrides})
+    q = model.check_state(q)
+    batched = q.ndim == 4
+    if q.ndim > 4:
+        raise ValueError(f"q must be (2, F, n) or (S, 2, F, n), got {tuple(q.shape)}")
+    qb = q if batched else q[None]
+    lat = model.lattice
+    th = thresholds
+    L = lat.length
+    with torch.no_grad():
+        x = model.positions(qb.detach())
+        short = M.end_shortening(x, lat)                     # (S, F)
+        maxdef = M.max_deflection(x, lat)                    # (S, F)
+        na = torch.linalg.vector_norm(M.nonaffine_deflection(x, lat), dim=-1).amax(-1)  # (S, F)
+        _, code = M.buckling_direction(x, lat)               # (S, F)
+        pinch_mean, pinch_max = M.pinch_depth(x, lat)
+        twist_mean, twist_max = M.global_twist(x, lat)
+        ring_t = M.ring_tangential(x, lat)                   # (S, R)
+        hand = torch.where(ring_t.abs() > th.handedness * L, torch.sign(ring_t), torch.zeros_like(ring_t))
+        lines = M.breakthrough_lines(x, lat, th.breakthrough_margin)  # (S, J)
+        rho_bar = M.mean_radius(x, lat)
+        rho0 = M.reference_radius(lat)
+    interior = ~lat.boundary
+    if not bool(interior.any()):
+        interior = torch.ones_like(lat.boundary)
+    outer_ring = int(M.ring_index(lat).max())
+    labels, alternating, meas = [], [], []
+    for s in range(qb.shape[0]):
+        buckled = interior & (na[s] > th.buckle * L)
+        nb = int(buckled.sum())
+        tang = (code[s][buckled].abs() == 2).sum().item() / nb if nb else 0.0
+        bt = bool(lines[s].any()) if lines.shape[-1] else False
+        signs = [int(v) for v in hand[s].tolist()]
+        alt = _alternating(signs[:outer_ring]) if outer_ring > 0 else False
+        if bt:
+            label = "breakthrough"
+        elif nb and tang >= th.tangential:
+            label = "torsional_buckling"
+        elif nb:
+            label = "internal_buckling"
+        elif abs(float(twist_mean[s])) >= th.rotation:
+            label = "rotated"
+        elif float(pinch_max[s]) >= th.pinch:
+            label = "pinched"
+        else:
+            label = "straight"
+        labels.append(label)
+        alternating.append(bool(alt))
+        meas.append({
+            "end_shortening_mean": float(short[s].mean()),
+            "end_shortening_max": float(short[s].max()),
+            "max_deflection": float(maxdef[s].max()),
+            "max_deflection_interior": float(maxdef[s][interior].max()),
+            "max_nonaffine_deflection_interior": float(na[s][interior].max()),
+            "buckled_fraction_interior": nb / int(interior.sum()),
+            "tangential_fraction": tang,
+            "pinch_depth_mean": float(pinch_mean[s]),
+            "pinch_depth_max": float(pinch_max[s]),
+            "twist_mean": float(twist_mean[s]),
+            "twist_max": float(twist_max[s]),
+            "ring_tangential": [float(v) for v in ring_t[s].tolist()],
+            "ring_handedness": signs,
+            "breakthrough_lines": [int(i) for i in torch.nonzero(lines[s]).flatten().tolist()],
+            "mean_radius_excess_max": float(((rho_bar[s] - rho0) / torch.where(rho0 > 0, rho0, torch.ones_like(rho0)))
+                                            [rho0 > 0].max()) if bool((rho0 > 0).any()) else 0.0,
+        })
+    return Classification(labels, alternating, meas, th, batched)
+
+
+__all__ = ["LABELS", "Thresholds", "Classification", "classify"]

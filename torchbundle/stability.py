@@ -1,0 +1,271 @@
+"""Stability of a state: lowest Hessian eigenvalues and critical loads.
+
+A state ``q`` (2, F, n) is a stable equilibrium when the gradient vanishes and
+the Hessian ``H = ∂²E/∂q²`` is positive definite. The lowest eigenpairs of
+``H`` are computed from Hessian-vector products by double backward (autograd
+only, MODEL.md's energy is never differentiated by hand); for a large model
+the dense Hessian is never formed: SciPy's ``eigsh`` (ARPACK Lanczos,
+``which="SA"``) works on a :class:`scipy.sparse.linalg.LinearOperator`.
+(LOBPCG was tried and dropped: without a preconditioner it did not reach
+even 1e-1 accuracy in 500 iterations on a pinned filament, whose penalty
+``C3`` makes H badly conditioned.)
+
+The eigenvectors, shaped like ``q``, are the buckling modes. A critical load
+is where the lowest eigenvalue crosses zero (:func:`critical_load`).
+
+A check that needs no solver: at ``q = 0`` the axial load
+``E = N_x Σ_f x[f,n]·ê_x = N_x r Σ_{f,k} cos θ cos φ`` adds exactly ``-N_x r``
+to every diagonal entry of ``H`` and nothing else, so the lowest eigenvalue is
+``λ_min(H_0) - N_x r`` and ``N_cr = λ_min(H_0) / r``, with ``H_0`` the Hessian
+without the load.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import torch
+
+from .model import Model
+
+EIG_METHODS = ("auto", "dense", "eigsh")
+
+
+@dataclass
+class Eigen:
+    """Lowest eigenpairs of the Hessian of one scene, or of each scene.
+
+    values: (k,) ascending, or (S, k) for a batch.
+    vectors: (k, 2, F, n) unit-norm modes (over all angles), or (S, k, 2, F, n).
+    method: the method that computed them.
+    products: Hessian-vector products used (for ``dense``, the columns formed).
+    """
+
+    values: torch.Tensor
+    vectors: torch.Tensor
+    method: str
+    products: int
+
+    def __iter__(self):  # values, vectors = lowest_eigenvalues(...)
+        return iter((self.values, self.vectors))
+
+
+class HessianOperator:
+    """Hessian-vector products ``v -> H v`` of ``model.energy`` at a fixed ``q``.
+
+    The gradient graph is built once (``create_graph=True``); each product is
+    one backward pass through it, ``H v = ∂(g·v)/∂q``.
+
+    Args:
+        model: the :class:`~torchbundle.Model` (one scene: unbatched coefficients).
+        q: (2, F, n) state.
+    """
+
+    def __init__(self, model: Model, q: torch.Tensor):
+        self.model = model
+        self.shape = tuple(q.shape)
+        self.size = int(q.numel())
+        self.products = 0
+        with torch.enable_grad():
+            self._q = q.detach().clone().requires_grad_(True)
+            (self._g,) = torch.autograd.grad(model.energy(self._q).sum(), self._q, create_graph=True)
+        if not self._g.requires_grad:  # an energy linear in q: H = 0
+            self._g = None
+
+    def matvec(self, v: torch.Tensor) -> torch.Tensor:
+        """``H v`` for v of shape (..., 2, F, n) or flat (N,), same shape back."""
+        v = torch.as_tensor(v, dtype=self._q.dtype, device=self._q.device)
+        vs = v.reshape(self.shape)
+        self.products += 1
+        if self._g is None:
+            return torch.zeros_like(v)
+        with torch.enable_grad():
+            (hv,) = torch.autograd.grad(self._g, self._q, grad_outputs=vs, retain_graph=True)
+        return hv.detach().reshape(v.shape)
+
+    def dense(self) -> torch.Tensor:
+        """The (N, N) Hessian, column by column (only for small models)."""
+        eye = torch.eye(self.size, dtype=self._q.dtype, device=self._q.device)
+        cols = [self.matvec(eye[i]) for i in range(self.size)]
+        h = torch.stack(cols, dim=1)
+        return 0.5 * (h + h.T)
+
+    def linear_operator(self):
+        """A SciPy :class:`~scipy.sparse.linalg.LinearOperator` of shape (N, N)."""
+        from scipy.sparse.linalg import LinearOperator
+
+        def mv(x):
+            x = np.asarray(x, dtype=np.float64)
+            if x.ndim == 2:
+                return np.stack([mv(c) for c in x.T], axis=1)
+            return self.matvec(torch.from_numpy(x.copy())).cpu().numpy().astype(np.float64)
+
+        return LinearOperator((self.size, self.size), matvec=mv, matmat=mv, rmatvec=mv, dtype=np.float64)
+
+
+def hessian_vector_product(model: Model, q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """``H(q) v`` by double backward; q and v of shape (2, F, n)."""
+    return HessianOperator(model, _check(model, q, batch_ok=False)).matvec(v)
+
+
+def _check(model, q, batch_ok=True):
+    if not isinstance(model, Model):
+        raise TypeError(f"model must be a torchbundle Model, got {type(model).__name__}")
+    if q is None:
+        q = model.reference_state()
+    if isinstance(q, np.ndarray):
+        q = torch.as_tensor(q, dtype=model.dtype, device=model.device)
+    model.check_state(q)
+    if q.ndim > (4 if batch_ok else 3):
+        raise ValueError(f"q must be (2, F, n){' or (S, 2, F, n)' if batch_ok else ''}, got {tuple(q.shape)}")
+    return q
+
+
+def lowest_eigenvalues(model: Model, q: torch.Tensor | None = None, k: int = 1, *, method: str = "auto",
+                       tol: float = 1e-10, max_dense: int = 600, max_iter: int | None = None,
+                       seed: int = 0) -> Eigen:
+    """The ``k`` lowest eigenvalues of the Hessian of ``model.energy`` at ``q``, and their modes.
+
+    Args:
+        model: the :class:`~torchbundle.Model`.
+        q: (2, F, n), or (S, 2, F, n) for a batch (each scene separately, with
+            its own coefficients when the model is batched); default the
+            reference state ``q = 0``.
+        k: how many eigenpairs (``1 <= k < N``, ``N = 2 F n``).
+        method: ``"dense"`` (form H from N products and ``torch.linalg.eigh``:
+            exact, small models only), ``"eigsh"`` (ARPACK Lanczos on a
+            LinearOperator, ``which="SA"``) or ``"auto"``
+            (dense if ``N <= max_dense``, else eigsh). The Hessian is formed
+            densely only by ``"dense"``.
+        tol: relative tolerance of the iterative methods.
+        max_dense: the largest N that ``"auto"`` solves densely.
+        max_iter: iteration limit of the iterative methods (SciPy's default if None).
+        seed: start vector of eigsh (reproducible). A single-vector Lanczos
+            finds a degenerate eigenvalue once (e.g. the θ and φ buckling modes
+            of a straight filament): ask for ``k`` larger than you need, or use
+            ``"dense"``, when multiplicities matter.
+
+    Returns:
+        :class:`Eigen` with ``values`` (k,) ascending and ``vectors``
+        (k, 2, F, n) of unit norm (sign fixed so the largest component is
+        positive), or (S, k) and (S, k, 2, F, n) for a batch.
+    """
+    q = _check(model, q)
+    if method not in EIG_METHODS:
+        raise ValueError(f"method must be one of {EIG_METHODS}, got {method!r}")
+    N = int(np.prod(model.state_shape))
+    if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k < N:
+        raise ValueError(f"k must be an integer with 1 <= k < N = {N} (the number of angles), got {k!r}")
+    if not (isinstance(tol, (int, float)) and tol >= 0):
+        raise ValueError(f"tol must be a non-negative number, got {tol!r}")
+    if q.ndim == 4:
+        S = model.batch_size()
+        if S is not None and S != q.shape[0]:
+            raise ValueError(f"q has {q.shape[0]} scenes but the model's coefficients have {S}")
+        outs = [lowest_eigenvalues(model.select(s) if S is not None else model, q[s], k, method=method, tol=tol,
+                                   max_dense=max_dense, max_iter=max_iter, seed=seed) for s in range(q.shape[0])]
+        return Eigen(torch.stack([o.values for o in outs]), torch.stack([o.vectors for o in outs]),
+                     outs[0].method, sum(o.products for o in outs))
+    if model.batch_size() is not None:
+        raise ValueError("the model has batched coefficients: pass q of shape (S, 2, F, n), or use model.select(s)")
+    op = HessianOperator(model, q)
+    if method == "auto":
+        method = "dense" if N <= max_dense else "eigsh"
+    if method == "dense":
+        w, v = torch.linalg.eigh(op.dense())
+        w, v = w[:k], v[:, :k].T
+    else:
+        w, v = _iterative(op, k, method, tol, max_iter, seed)
+    v = v / torch.linalg.vector_norm(v, dim=1, keepdim=True)
+    big = v.abs().argmax(dim=1)
+    v = v * torch.sign(v[torch.arange(k), big])[:, None]
+    return Eigen(w.to(model.dtype), v.reshape((k,) + model.state_shape).to(model.dtype), method, op.products)
+
+
+def _iterative(op: HessianOperator, k: int, method: str, tol: float, max_iter, seed: int):
+    import scipy.sparse.linalg as sla
+
+    A = op.linear_operator()
+    rng = np.random.default_rng(seed)
+    ncv = min(op.size - 1, max(2 * k + 1, 40))
+    try:
+        w, v = sla.eigsh(A, k=k, which="SA", tol=tol, v0=rng.standard_normal(op.size), ncv=ncv, maxiter=max_iter)
+    except sla.ArpackNoConvergence as exc:
+        raise RuntimeError(f"eigsh did not converge to tol={tol} in max_iter={max_iter} "
+                           f"({len(exc.eigenvalues)} of {k} eigenvalues); raise max_iter or tol") from None
+    order = np.argsort(w)
+    return torch.as_tensor(w[order]), torch.as_tensor(v[:, order].T.copy())
+
+
+def lowest_eigenvalue(model: Model, q: torch.Tensor | None = None, **kwargs) -> float:
+    """The smallest Hessian eigenvalue at ``q`` (one scene), a float."""
+    return float(lowest_eigenvalues(model, q, 1, **kwargs).values[0])
+
+
+def critical_load(build: Callable[[float], Model], lo: float, hi: float, q: torch.Tensor | None = None,
+                  rtol: float = 1e-4, *, max_evals: int = 100, **eig_kwargs) -> float:
+    """The load at which the smallest Hessian eigenvalue of state ``q`` crosses zero.
+
+    ``f(P) = λ_min(H(build(P), q))`` is computed at the ends of the bracket
+    ``[lo, hi]``, which must have opposite signs, and its root is found by
+    Brent's method (bisection safeguarded secant / inverse quadratic steps)
+    to a relative tolerance ``rtol`` in the load.
+
+    Args:
+        build: ``build(load) -> Model``.
+        lo, hi: the bracket, ``lo < hi``.
+        q: (2, F, n) state whose stability is tested; default the reference
+            state ``q = 0`` (straight filaments, an equilibrium under any
+            axial load). The state is held fixed: for the straight state this
+            is the classical bifurcation (Euler) load.
+        rtol: relative tolerance in the load.
+        max_evals: limit on Hessian eigen-solves.
+        **eig_kwargs: passed to :func:`lowest_eigenvalues` (``method``, ``tol``...).
+
+    Returns:
+        The critical load, a float.
+
+    Raises:
+        ValueError: a bad bracket, or one whose ends give eigenvalues of the
+        same sign (the message gives both).
+    """
+    for name, v in (("lo", lo), ("hi", hi)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise TypeError(f"{name} must be a finite number, got {v!r}")
+    if not lo < hi:
+        raise ValueError(f"the bracket must have lo < hi, got lo={lo}, hi={hi}")
+    if not (isinstance(rtol, (int, float)) and rtol > 0):
+        raise ValueError(f"rtol must be a positive number, got {rtol!r}")
+    if not callable(build):
+        raise TypeError(f"build must be a callable load -> Model, got {type(build).__name__}")
+    count = [0]
+
+    def f(load):
+        count[0] += 1
+        model = build(float(load))
+        if not isinstance(model, Model):
+            raise TypeError(f"build(load) must return a torchbundle Model, got {type(model).__name__}")
+        qq = model.reference_state() if q is None else q
+        return lowest_eigenvalue(model, qq, **eig_kwargs)
+
+    f_lo, f_hi = f(lo), f(hi)
+    if f_lo == 0:
+        return float(lo)
+    if f_hi == 0:
+        return float(hi)
+    if (f_lo > 0) == (f_hi > 0):
+        raise ValueError(f"the bracket [lo={lo}, hi={hi}] contains no sign change of the lowest eigenvalue "
+                         f"(λ_min = {f_lo:.6g} at lo and {f_hi:.6g} at hi): "
+                         + ("raise hi" if f_lo > 0 else "lower lo") + " so that the state is stable at one end "
+                         "and unstable at the other")
+    from scipy.optimize import brentq
+
+    scale = max(abs(lo), abs(hi))
+    return float(brentq(f, lo, hi, xtol=rtol * scale * 1e-2, rtol=max(rtol, 4 * np.finfo(float).eps),
+                        maxiter=max_evals))
+
+
+__all__ = ["Eigen", "HessianOperator", "hessian_vector_product", "lowest_eigenvalues", "lowest_eigenvalue",
+           "critical_load"]
