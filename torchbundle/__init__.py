@@ -10,6 +10,8 @@ from .geometry import Geometry, positions, tangents
 from .lattice import AxisymmetricLattice, CartesianLattice, HexagonalLattice, Lattice, TriangulatedLattice
 from .model import Model
 from .solve import IterationInfo, NonFiniteError, Result, grad_rms, minimize, scipy_hessp, scipy_objective
+from . import analysis, stability  # noqa: E402  tb.analysis.classify, tb.stability.critical_load
+from .continuation import continuation, seed_consistency  # noqa: E402  load paths
 from .io import load_result
 
 __version__ = "0.1.0"
@@ -20,5 +22,5 @@ __all__ = [
     "BoundaryCondition", "Pinned", "Clamped", "ClampedJoint",
     "Model", "Geometry", "tangents", "positions",
     "minimize", "Result", "IterationInfo", "NonFiniteError", "grad_rms", "scipy_objective", "scipy_hessp",
-    "load_result", "__version__",
+    "load_result", "analysis", "stability", "continuation", "seed_consistency", "__version__",
 ]
