@@ -5,7 +5,8 @@ specified exactly in ``MODEL.md``. Build a :class:`Model` from a lattice,
 energy terms and boundary conditions, then :func:`minimize` it.
 """
 from .boundary import BoundaryCondition, Clamped, ClampedJoint, Pinned
-from .energy import AxialLoad, Bending, EnergyTerm, NonOverlap, PinchLoad, RadialPinchLoad, RotationLoad, Springs
+from .energy import (AxialLoad, Bending, Containment, EnergyTerm, NonOverlap, PinchLoad, RadialPinchLoad,
+                     RotationLoad, Springs)
 from .geometry import Geometry, positions, tangents
 from .lattice import AxisymmetricLattice, CartesianLattice, HexagonalLattice, Lattice, TriangulatedLattice
 from .model import Model
@@ -14,13 +15,16 @@ from . import analysis, stability  # noqa: E402  tb.analysis.classify, tb.stabil
 from .continuation import continuation, seed_consistency  # noqa: E402  load paths
 from .io import load_result
 
+from . import testing  # noqa: E402  tb.testing: checks for (custom) energy terms
+
 __version__ = "0.1.0"
 
 __all__ = [
     "Lattice", "CartesianLattice", "AxisymmetricLattice", "TriangulatedLattice", "HexagonalLattice",
     "EnergyTerm", "Bending", "Springs", "NonOverlap", "AxialLoad", "PinchLoad", "RadialPinchLoad", "RotationLoad",
+    "Containment",
     "BoundaryCondition", "Pinned", "Clamped", "ClampedJoint",
     "Model", "Geometry", "tangents", "positions",
     "minimize", "Result", "IterationInfo", "NonFiniteError", "grad_rms", "scipy_objective", "scipy_hessp",
-    "load_result", "analysis", "stability", "continuation", "seed_consistency", "__version__",
+    "testing", "load_result", "analysis", "stability", "continuation", "seed_consistency", "__version__",
 ]
