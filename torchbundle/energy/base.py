@@ -1,4 +1,91 @@
-"""The base class of every energy term and boundary condition."""
+"""The base class of every energy term and boundary condition: the extension point.
+
+Writing your own term
+=====================
+
+A term is a subclass of :class:`EnergyTerm` that turns the geometry of a
+state into one energy per scene. The worked example is
+``experiments/custom_term/confining_tube.py`` (a rigid tube around the
+bundle), with its test and a Hydra experiment that places it::
+
+    import torch
+    import torchbundle as tb
+    from torchbundle.geometry import safe_norm
+
+    class ConfiningTube(tb.EnergyTerm):
+        name = "tube"                      # its key in model.energies(q)
+        supports = None                    # or ("axisymmetric", "triangulated")
+
+        def __init__(self, c=1.0, radius=1.1):
+            super().__init__()             # first: sets up the coefficient registry
+            self.coefficient("c", c, nonnegative=True)   # validated buffer, () or (S,)
+            self.radius = float(radius)
+
+        def energy(self, geom):            # -> (...), one value per scene
+            rho = safe_norm(geom.x[..., 1:, 1:] - geom.lattice.axis)   # (..., F, n)
+            return self.c * (torch.relu(rho - self.radius) ** 2).sum((-1, -2))
+
+    model = tb.Model(lattice, [tb.Bending(), ConfiningTube(10.0)], boundary=tb.Pinned())
+
+What a term sees (:class:`~torchbundle.Geometry`), for a state ``q`` of
+shape ``(..., 2, F, n)`` (leading dimensions are a batch of scenes):
+
+* ``geom.q`` (..., 2, F, n): angles θ = ``q[..., 0, :, :]``, φ = ``q[..., 1, :, :]``
+  (also ``geom.theta``, ``geom.phi``, (..., F, n)); MODEL.md §1;
+* ``geom.t`` (..., F, n, 3): unit tangents of the edges;
+* ``geom.x`` (..., F, n+1, 3): nodes, ``x[..., f, 0, :] = base[f]`` fixed;
+* ``geom.lattice``: buffers ``base`` (F, 3), ``stiff``/``boundary`` (F,) bool,
+  ``pairs`` (P, 2), ``cells`` (C, 4|3), ``face_y``/``face_z``/``tangent``,
+  ``axis`` (2,), ``ij`` (F, 2), and ``n``, ``r``, ``length``, ``kind``
+  (torchbundle/lattice.py). Work from these tensors, not from the
+  lattice's class, and the term runs on every lattice, measured ones too.
+
+The contract:
+
+* :meth:`energy` returns shape ``geom.batch_shape`` (``()`` for one state),
+  in the state's dtype, computed with differentiable torch operations only.
+  Never write a gradient: autograd differentiates the energy, and a
+  hand-made backward is exactly what ``tb.testing.assert_gradients`` catches.
+  Scenes never mix: reduce over the trailing (F, n, ...) dimensions only.
+* Coefficients are constructor arguments registered with
+  :meth:`coefficient`: a number or a tensor of shape ``(S,)`` (one value per
+  scene of a batch), validated (finite; ``nonnegative`` for stiffnesses) and
+  stored as a float64 buffer, so ``model.to(dtype, device)`` moves it and
+  ``model.select(s)`` picks scene ``s``. Reduce the per-node quantity to
+  ``(...)`` before multiplying by it, or reshape it with :func:`per_scene`
+  (``per_scene(self.c, 2)`` broadcasts against (..., F, n)). Never use a
+  global or a plain Python float for a coefficient a batch may vary.
+* ``name`` is the term's key in :meth:`Model.energies
+  <torchbundle.Model.energies>`; a model may hold each name once.
+* ``supports`` names the lattice kinds (``"cartesian"``, ``"axisymmetric"``,
+  ``"triangulated"``) the term makes sense on, ``None`` for any. A model on
+  another kind raises ``ValueError("<Term> cannot be used on a ... lattice;
+  it supports: ...")`` when the term is bound.
+* Reference data that depend on the lattice (rest lengths, reference
+  volumes, index tensors) are computed in :meth:`bind`, which
+  :class:`~torchbundle.Model` calls once; call ``super().bind(lattice)``
+  first (it checks ``supports``), and store them with ``register_buffer``.
+  Bad input raises ``ValueError``/``TypeError`` naming the argument.
+* :meth:`is_zero` (optional) returns True when the coefficients make the
+  term vanish, so ``Model(..., skip_zero=True)`` leaves it out.
+
+Testing it: ``tb.testing`` (torchbundle/testing.py) runs the three checks
+this project runs on its own terms, on small lattices of every kind the
+term supports::
+
+    def test_tube():
+        tb.testing.assert_gradients(ConfiningTube(2.0, radius=1.02))
+        tb.testing.assert_reference_stationary(ConfiningTube(2.0))
+        tb.testing.assert_batched_equals_loop(ConfiningTube(2.0, radius=1.02))
+
+Placing it from the command line: any term is a Hydra ``_target_`` node in
+an experiment's ``terms`` list (``conf/experiment/custom_term.yaml``;
+the built-ins are catalogued in ``conf/terms/``)::
+
+    terms:
+      - _target_: mypackage.ConfiningTube
+        c: 10.0
+"""
 from __future__ import annotations
 
 from typing import Iterable
@@ -12,7 +99,8 @@ from ..lattice import Lattice
 
 
 class EnergyTerm(nn.Module):
-    """An energy term: a function of the geometry, one value per scene.
+    """An energy term: a function of the geometry, one value per scene
+    (the module docstring is the guide to writing one).
 
     Subclasses set ``name`` (their key in ``Model.energies``), optionally
     ``supports`` (the lattice kinds they make sense on; ``None`` = any), and
@@ -33,7 +121,14 @@ class EnergyTerm(nn.Module):
         self._coefficients: list[str] = []
 
     def coefficient(self, attr: str, value, *, nonnegative: bool, label: str | None = None) -> None:
-        """Register a validated coefficient buffer ``self.<attr>``."""
+        """Register a validated coefficient buffer ``self.<attr>``.
+
+        ``value``: a number or a tensor of shape ``()`` or ``(S,)`` (one value
+        per scene); stored as float64, shape ``()`` or ``(S,)``. Raises
+        ``TypeError`` for a non-number and ``ValueError`` for a non-finite
+        value, a tensor of more than one dimension, or (``nonnegative``) a
+        negative one, naming ``label`` (default ``"<Class>.<attr>"``).
+        """
         self.register_buffer(attr, as_coefficient(label or f"{type(self).__name__}.{attr}", value, nonnegative))
         self._coefficients.append(attr)
 
@@ -57,6 +152,7 @@ class EnergyTerm(nn.Module):
         return False
 
     def energy(self, geom: Geometry) -> torch.Tensor:  # pragma: no cover - abstract
+        """The energy of each scene, shape ``geom.batch_shape`` (``(...)``)."""
         raise NotImplementedError
 
     def forward(self, geom: Geometry) -> torch.Tensor:
