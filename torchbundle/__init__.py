@@ -10,6 +10,7 @@ from .energy import (AxialLoad, Bending, Containment, EnergyTerm, NonOverlap, Pi
 from .geometry import Geometry, positions, tangents
 from .lattice import AxisymmetricLattice, CartesianLattice, HexagonalLattice, Lattice, TriangulatedLattice
 from .model import Model
+from .compiling import compile, is_compiled, uncompile  # noqa: A001  tb.compile(model): the energy path through torch.compile
 from .solve import IterationInfo, NonFiniteError, Result, grad_rms, minimize, scipy_hessp, scipy_objective
 from . import analysis, stability  # noqa: E402  tb.analysis.classify, tb.stability.critical_load
 from .continuation import continuation, seed_consistency  # noqa: E402  load paths
@@ -24,7 +25,7 @@ __all__ = [
     "EnergyTerm", "Bending", "Springs", "NonOverlap", "AxialLoad", "PinchLoad", "RadialPinchLoad", "RotationLoad",
     "Containment",
     "BoundaryCondition", "Pinned", "Clamped", "ClampedJoint",
-    "Model", "Geometry", "tangents", "positions",
+    "Model", "Geometry", "tangents", "positions", "compile", "uncompile", "is_compiled",
     "minimize", "Result", "IterationInfo", "NonFiniteError", "grad_rms", "scipy_objective", "scipy_hessp",
     "testing", "load_result", "analysis", "stability", "continuation", "seed_consistency", "__version__",
 ]

@@ -1,7 +1,7 @@
 """Angles -> tangents -> nodes (MODEL.md §1), and the geometry a term sees."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
@@ -58,6 +58,18 @@ class Geometry:
     t: torch.Tensor
     x: torch.Tensor
     lattice: Lattice
+
+    # Shared slices (views): x_before = nodes k-1 and x_after = nodes k of
+    # slices k = 1..n, each (..., F, n, 3). Every term that needs them takes
+    # the same view, so autograd materialises each slice's backward once.
+    x_before: torch.Tensor = field(default=None, repr=False)
+    x_after: torch.Tensor = field(default=None, repr=False)
+
+    def __post_init__(self):
+        if self.x_before is None:
+            self.x_before = self.x[..., :-1, :]
+        if self.x_after is None:
+            self.x_after = self.x[..., 1:, :]
 
     @property
     def theta(self) -> torch.Tensor:

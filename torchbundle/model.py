@@ -113,7 +113,14 @@ class Model(nn.Module):
         return {t.name: t.energy(geom) for t in self.terms}
 
     def energy(self, q: torch.Tensor) -> torch.Tensor:
-        """Total energy (...)."""
+        """Total energy (...). After :func:`torchbundle.compile` this runs the
+        compiled graph (same values to rounding, see tests/test_performance.py)."""
+        compiled = self.__dict__.get("_compiled")
+        if compiled is not None:
+            return compiled(self, self.check_state(q))
+        return self._energy_eager(q)
+
+    def _energy_eager(self, q: torch.Tensor) -> torch.Tensor:
         geom = self.geometry(q)
         total = None
         for t in self.terms:

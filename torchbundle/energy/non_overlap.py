@@ -43,13 +43,41 @@ def signed_volumes(x_flat: torch.Tensor, layout: torch.Tensor) -> torch.Tensor:
     return (e[..., 0, :] * torch.linalg.cross(e[..., 1, :], e[..., 2, :])).sum(-1) / 6.0
 
 
+def corner_volumes(x_before: torch.Tensor, x_after: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
+    """``w = e1·(e2×e3)/6`` of every tetrahedron, (..., C, n, T_cell), from the
+    nodes ``k-1`` and ``k`` of slices ``k = 1..n`` (each (..., F, n, 3), see
+    :attr:`Geometry.x_before`): the same values, in the same (cell, slice,
+    corner) order, as :func:`signed_volumes` over :func:`tetrahedron_layout`.
+
+    The cells' columns are gathered as whole filaments (rows of (n, 3)) and
+    unbound, so the backward is one row-wise index_add per layer instead of
+    a scatter of 3-vectors per node and a zero-filled copy per slice.
+    """
+    tets = QUAD_TETS if cells.shape[1] == 4 else PRISM_TETS
+    ncol, C = cells.shape[1], cells.shape[0]
+    idx = cells.t().reshape(-1)
+    layers = [x.index_select(x.ndim - 3, idx).unflatten(-3, (ncol, C)).unbind(-4) for x in (x_before, x_after)]
+    ws = []
+    for o, p1, p2, p3 in tets:
+        xo = layers[o[1]][o[0]]
+        e1, e2, e3 = (layers[p[1]][p[0]] - xo for p in (p1, p2, p3))
+        ws.append((e1 * torch.linalg.cross(e2, e3, dim=-1)).sum(-1))
+    return torch.stack(ws, dim=-1) / 6.0
+
+
 def penalty(u: torch.Tensor, c2: torch.Tensor) -> torch.Tensor:
     """``h(u) = exp(-C2 u)`` for ``u ≥ -1``, continued linearly below:
-    ``exp(C2)(1 - C2(u + 1))``, so energy and gradient stay finite."""
+    ``exp(C2)(1 - C2(u + 1))``, so energy and gradient stay finite.
+
+    Each branch sees only its own ``u`` (the double-where trick): where
+    ``exp(C2)`` overflows (``C2 > 88`` in float32, ``> 709`` in float64) the
+    unused branch would otherwise put ``0 * inf = NaN`` into the gradient of
+    every tetrahedron, even at the reference state."""
     low = u < -1
-    u_hi = torch.where(low, -torch.ones_like(u), u)
-    exp_part = torch.exp(-c2 * u_hi)
-    return torch.where(low, torch.exp(c2) * (1 - c2 * (u + 1)), exp_part)
+    minus_one = -torch.ones_like(u)
+    u_hi = torch.where(low, minus_one, u)
+    u_lo = torch.where(low, u, minus_one)
+    return torch.where(low, torch.exp(c2) * (1 - c2 * (u_lo + 1)), torch.exp(-c2 * u_hi))
 
 
 class NonOverlap(EnergyTerm):
@@ -81,12 +109,12 @@ class NonOverlap(EnergyTerm):
         self.register_buffer("layout", layout)
         self.register_buffer("v0", w0.abs())
         self.register_buffer("sign0", torch.sign(w0))
+        self.register_buffer("scale", torch.sign(w0) / w0.abs())  # u = w * sign0 / v0 in one multiply
 
     def reduced_volumes(self, geom: Geometry) -> torch.Tensor:
-        """``u = V / V0`` per tetrahedron, (..., T)."""
-        w = signed_volumes(geom.x.flatten(-3, -2), self.layout)
-        v = w * self.sign0 if self.signed else w.abs()
-        return v / self.v0
+        """``u = V / V0`` per tetrahedron, (..., T), ordered (cell, slice, corner)."""
+        w = corner_volumes(geom.x_before, geom.x_after, geom.lattice.cells).flatten(-3)
+        return w * self.scale if self.signed else w.abs() / self.v0
 
     def energy(self, geom: Geometry) -> torch.Tensor:
         if self.layout.shape[0] == 0:

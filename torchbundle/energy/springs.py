@@ -28,6 +28,17 @@ def spring_strain_sq(x_flat: torch.Tensor, ends: torch.Tensor, d0: torch.Tensor)
     return ((d - d0) / d0) ** 2
 
 
+def _ends(x: torch.Tensor, pairs_ab: torch.Tensor, P: int):
+    """Filaments a and b of every pair, each (..., P, n, 3), from x (..., F, n, 3)."""
+    return x.index_select(x.ndim - 3, pairs_ab.reshape(-1)).unflatten(-3, (2, P)).unbind(-4)
+
+
+def _strain_sq(v: torch.Tensor, d0: torch.Tensor) -> torch.Tensor:
+    """``Σ ((|v| - d0)/d0)²`` over the last two non-vector dims, (...), for v (..., P, n, 3)."""
+    d = torch.linalg.vector_norm(v, dim=-1)
+    return (((d - d0) / d0) ** 2).sum((-1, -2))
+
+
 class Springs(EnergyTerm):
     """``Σ g(d, d0)``, ``g = (K/2)((d - d0)/d0)²``, over straight springs
     ``|x[b,k] - x[a,k]|`` and diagonal springs ``|x[b,k±1] - x[a,k]|``
@@ -48,13 +59,25 @@ class Springs(EnergyTerm):
         super().bind(lattice)
         straight, diagonal = spring_layout(lattice.pairs, lattice.n)
         x0 = lattice.reference_positions().reshape(-1, 3)
+        self.register_buffer("pairs_ab", lattice.pairs.t().contiguous())  # (2, P): ends a and b
         self.register_buffer("straight", straight)
         self.register_buffer("diagonal", diagonal)
         self.register_buffer("d0_straight", torch.linalg.vector_norm(x0[straight[:, 1]] - x0[straight[:, 0]], dim=-1))
         self.register_buffer("d0_diagonal", torch.linalg.vector_norm(x0[diagonal[:, 1]] - x0[diagonal[:, 0]], dim=-1))
 
     def energy(self, geom: Geometry) -> torch.Tensor:
-        x = geom.x.flatten(-3, -2)
-        e_s = spring_strain_sq(x, self.straight, self.d0_straight).sum(-1)
-        e_d = spring_strain_sq(x, self.diagonal, self.d0_diagonal).sum(-1)
-        return 0.5 * (self.k * e_s + self.k_diag * e_d)
+        # Whole filaments are gathered (rows of (n, 3)) for both ends of every
+        # pair, from nodes k-1 and k of each slice; the three spring families
+        # are differences of these. Same formula and order as spring_strain_sq
+        # over the flat layouts, but a row gather and its index_add backward
+        # are far cheaper than gathering and scattering 3-vectors node by node.
+        P = self.pairs_ab.shape[1]
+        a0, b0 = _ends(geom.x_before, self.pairs_ab, P)  # nodes k-1, k = 1..n
+        a1, b1 = _ends(geom.x_after, self.pairs_ab, P)   # nodes k
+        n = a1.shape[-2]
+        d0s = self.d0_straight.reshape(P, n)
+        d0d = self.d0_diagonal.reshape(2, P, n)
+        e_s = _strain_sq(b1 - a1, d0s)
+        e_up = _strain_sq(b1 - a0, d0d[0])     # |x[b,k+1] - x[a,k]|
+        e_down = _strain_sq(b0 - a1, d0d[1])   # |x[b,k-1] - x[a,k]|
+        return 0.5 * (self.k * e_s + self.k_diag * (e_up + e_down))

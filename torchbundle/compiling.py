@@ -1,0 +1,80 @@
+"""``tb.compile(model)``: the energy path through ``torch.compile`` (inductor).
+
+Eager PyTorch spends most of an evaluation of a bundle's energy and gradient
+on the overhead of about a hundred small operators and their backward
+(experiments/benchmarks/README.md has the per-term split). Inductor fuses them
+into a few C++ loops, for the forward and, through AOTAutograd, for the
+backward: the gradient is still autograd's, of the same formulas.
+
+Compiling costs tens of seconds the first time for each shape (state shape,
+batch size, dtype, device); inductor caches the result on disk
+(``TORCHINDUCTOR_CACHE_DIR``, by default under /tmp), so a later process with
+the same shapes starts in a few seconds.
+"""
+from __future__ import annotations
+
+import torch
+
+from .model import Model
+
+
+class _CompiledEnergy:
+    """Holds one ``torch.compile``d energy per model object (a deepcopy, as
+    ``Model.select`` makes, compiles its own on first use)."""
+
+    def __init__(self, options: dict):
+        self.options = options
+        self.owner = None
+        self.fn = None
+
+    def __call__(self, model: Model, q: torch.Tensor) -> torch.Tensor:
+        if self.owner != id(model) or self.fn is None:
+            self.fn = torch.compile(model._energy_eager, **self.options)
+            self.owner = id(model)
+        return self.fn(q)
+
+    def __deepcopy__(self, memo):
+        return _CompiledEnergy(dict(self.options))
+
+
+def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = True, mode: str | None = None,
+            **options) -> Model:
+    """Make ``model.energy`` (and so ``energy_and_grad`` and every solver) run
+    through ``torch.compile``. Returns the same model, changed in place.
+
+    Args:
+        model: a :class:`~torchbundle.Model`.
+        dynamic: passed to ``torch.compile``. ``False`` (default) specialises
+            on the state's shape: fastest, one compile per batch size.
+        fullgraph: require one graph, no fallback to eager (the energy path
+            has no graph breaks).
+        mode: ``torch.compile`` mode (``None``, ``"reduce-overhead"``, ...).
+        **options: inductor options passed as ``torch.compile(options=...)``.
+
+    ``Model.energies`` (the per-term split, for reports) stays eager, and so
+    do Hessian-vector products (:func:`~torchbundle.scipy_hessp`), since
+    compiled graphs do not support double backward. :func:`uncompile` undoes it.
+    """
+    if not isinstance(model, Model):
+        raise TypeError(f"model must be a torchbundle Model, got {type(model).__name__}")
+    if dynamic not in (None, True, False):
+        raise TypeError(f"dynamic must be None, True or False, got {dynamic!r}")
+    if not isinstance(fullgraph, bool):
+        raise TypeError(f"fullgraph must be True or False, got {fullgraph!r}")
+    kw = dict(dynamic=dynamic, fullgraph=fullgraph, mode=mode)
+    if options:
+        kw["options"] = options
+    model.__dict__["_compiled"] = _CompiledEnergy(kw)
+    return model
+
+
+def uncompile(model: Model) -> Model:
+    """Back to the eager energy path. Returns the same model."""
+    if not isinstance(model, Model):
+        raise TypeError(f"model must be a torchbundle Model, got {type(model).__name__}")
+    model.__dict__.pop("_compiled", None)
+    return model
+
+
+def is_compiled(model: Model) -> bool:
+    return isinstance(model, Model) and model.__dict__.get("_compiled") is not None
