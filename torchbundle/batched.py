@@ -16,7 +16,8 @@ import torch
 from .solve import IterationInfo, NonFiniteError, Result
 
 STATUS = {0: "running", 1: "converged", 2: "stalled (no decrease; gradient RMS above gtol)", 3: "reached max_iter",
-          4: "non-finite at the initial state", 5: "reached time_limit"}
+          4: "non-finite at the initial state", 5: "reached time_limit",
+          6: "stopped: trial steps beyond the best state gave a non-finite energy or gradient (best finite state kept)"}
 
 
 def _two_loop(g, Sh, Yh, rho, ptr, cnt, gamma0):
@@ -74,6 +75,7 @@ def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, hist
     cnt = torch.zeros(S, dtype=torch.long, device=dev)
     iters = torch.zeros(S, dtype=torch.long, device=dev)
     flat = torch.zeros(S, dtype=torch.long, device=dev)
+    blocked = torch.zeros(S, dtype=torch.long, device=dev)  # non-finite trials since the last real decrease
     ar = torch.arange(S, device=dev)
     history = [[float(v)] for v in f]
     tiny = torch.finfo(dt).tiny
@@ -104,6 +106,7 @@ def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, hist
             ft, gt = fg(xt)
             evals += 1
             fin = torch.isfinite(ft) & torch.isfinite(gt).all(1)
+            blocked += (pending & ~fin).long()
             ok = pending & fin & (ft <= f + c1 * alpha * gd)
             x_new[ok], f_new[ok], g_new[ok] = xt[ok], ft[ok], gt[ok]
             pending = pending & ~ok
@@ -134,6 +137,7 @@ def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, hist
         # a scene with no real decrease for `patience` steps has stalled.
         progress = f - f_new > 1e-14 * f.abs().clamp_min(1.0)
         flat = torch.where(moved & ~progress, flat + 1, torch.zeros_like(flat))
+        blocked = torch.where(moved & progress, torch.zeros_like(blocked), blocked)
         status[(status == 0) & (flat >= patience)] = 2
         x, f, g = x_new, f_new, g_new
         iters[moved] += 1
@@ -145,6 +149,7 @@ def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, hist
         if callback is not None:
             callback(IterationInfo(it, f.detach().clone(), rms.detach().clone(), time.perf_counter() - t0, evals))
     status[status == 0] = 3
+    status[(status == 2) & (blocked > 0)] = 6
     q = x.reshape(shape)
     with torch.no_grad():
         energies = {k: v.detach().expand(S).clone() for k, v in model.energies(q).items()}
@@ -157,4 +162,8 @@ def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, hist
     if bool((status == 4).any()) and on_nonfinite == "raise":
         raise NonFiniteError(f"{int((status == 4).sum())} scene(s) have a non-finite energy or gradient at the "
                              f"initial state (check the loads and q0)", res)
+    if bool((status == 6).any()) and on_nonfinite == "raise":
+        raise NonFiniteError(f"{int((status == 6).sum())} scene(s) stopped because trial steps gave a non-finite "
+                             f"energy or gradient; the best finite states are kept in .result (check custom terms, "
+                             f"the loads, and float32 overflow)", res)
     return res

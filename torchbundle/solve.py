@@ -112,7 +112,23 @@ class _Tracker:
         self.best_g = None
         self.evals = 0
         self.nonfinite = 0
+        self.last_nonfinite = 0  # the evaluation number of the latest non-finite one
         self.timed_out = False
+
+    def reject(self) -> None:
+        """Count a non-finite evaluation; its state is never stored."""
+        self.evals += 1
+        self.nonfinite += 1
+        self.last_nonfinite = self.evals
+        if self.time_limit is not None and time.perf_counter() - self.t0 > self.time_limit:
+            self.timed_out = True
+            raise _Converged
+
+    @property
+    def blocked(self) -> bool:
+        """A solve that stops with a non-finite evaluation among its last 20
+        was stopped by a region where the energy or gradient is not finite."""
+        return self.last_nonfinite > 0 and self.evals - self.last_nonfinite < 20
 
     def record(self, q: torch.Tensor, e: torch.Tensor, g: torch.Tensor) -> None:
         self.evals += 1
@@ -125,9 +141,19 @@ class _Tracker:
                 raise _Converged
         else:
             self.nonfinite += 1
+            self.last_nonfinite = self.evals
         if self.time_limit is not None and time.perf_counter() - self.t0 > self.time_limit:
             self.timed_out = True
             raise _Converged
+
+
+def _backoff_value(tracker: _Tracker, huge: float) -> float:
+    """The value a line search sees for a non-finite trial: above every energy
+    seen, but moderate, so that its interpolation shrinks the step sensibly
+    (a value near the float maximum made L-BFGS-B give up at once)."""
+    if tracker.best_q is None:
+        return huge
+    return tracker.best_e + 1e3 * (abs(tracker.best_e) + 1.0)
 
 
 def scipy_objective(model: Model, shape=None, *, counter: list | None = None) -> Callable:
@@ -225,7 +251,8 @@ def minimize(model: Model, q0, method: str = "lbfgs", gtol: float = 1e-5, max_it
     return _torch_lbfgs(model, q0, **kw)
 
 
-def _finish(model, tracker: _Tracker, q0, converged, iterations, t0, message, method, history, on_nonfinite):
+def _finish(model, tracker: _Tracker, q0, converged, iterations, t0, message, method, history, on_nonfinite,
+            hit_max_iter=False):
     if tracker.best_q is None:
         res = Result(q=q0.detach().clone(), energy=torch.tensor(math.nan), energies={}, grad_rms=torch.tensor(math.nan),
                      converged=torch.tensor(False), iterations=torch.tensor(iterations), evaluations=tracker.evals,
@@ -236,12 +263,20 @@ def _finish(model, tracker: _Tracker, q0, converged, iterations, t0, message, me
             raise NonFiniteError(res.message + " (check the loads and the state q0)", res)
         return res
     q = tracker.best_q
+    blocked = not converged and not tracker.timed_out and not hit_max_iter and tracker.blocked
+    if blocked:
+        message = (f"stopped: trial steps beyond the best state gave a non-finite energy or gradient "
+                   f"({tracker.nonfinite} of {tracker.evals} evaluations rejected); the best finite state is kept. "
+                   f"Check custom terms, the loads, and float32 overflow (e.g. NonOverlap c2 > 88)")
     with torch.no_grad():
         energies = {k: v.detach() for k, v in model.energies(q).items()}
-    return Result(q=q, energy=torch.tensor(tracker.best_e, dtype=model.dtype), energies=energies,
-                  grad_rms=grad_rms(tracker.best_g).detach(), converged=torch.tensor(bool(converged)),
-                  iterations=torch.tensor(iterations), evaluations=tracker.evals,
-                  wall_time=time.perf_counter() - t0, message=message, method=method, history=history)
+    res = Result(q=q, energy=torch.tensor(tracker.best_e, dtype=model.dtype), energies=energies,
+                 grad_rms=grad_rms(tracker.best_g).detach(), converged=torch.tensor(bool(converged)),
+                 iterations=torch.tensor(iterations), evaluations=tracker.evals,
+                 wall_time=time.perf_counter() - t0, message=message, method=method, history=history)
+    if blocked and on_nonfinite == "raise":
+        raise NonFiniteError(message + " (the result is in .result)", res)
+    return res
 
 
 def _torch_lbfgs(model, q0, *, gtol, max_iter, time_limit, history_size, callback, on_nonfinite):
@@ -265,12 +300,12 @@ def _torch_lbfgs(model, q0, *, gtol, max_iter, time_limit, history_size, callbac
         if not torch.isfinite(e):
             # A line-search trial left the finite region: a huge finite value
             # makes it backtrack. The state is never stored.
-            tracker.nonfinite += 1
-            tracker.evals += 1
+            tracker.reject()
             param.grad = torch.zeros_like(param)
-            if tracker.best_q is None:
+            stall["since"] += 1
+            if tracker.best_q is None or stall["since"] > 100:
                 raise _Stalled
-            return huge
+            return torch.tensor(_backoff_value(tracker, float(huge)), dtype=param.dtype)
         e.backward()
         it = n_iter()
         tracker.record(param, e, param.grad)
@@ -299,7 +334,8 @@ def _torch_lbfgs(model, q0, *, gtol, max_iter, time_limit, history_size, callbac
         message = "stopped: no decrease in 100 evaluations (gradient RMS above gtol)"
     if tracker.best_q is not None:
         history.append(tracker.best_e)
-    return _finish(model, tracker, q0, converged, n_iter(), t0, message, "lbfgs", history, on_nonfinite)
+    return _finish(model, tracker, q0, converged, n_iter(), t0, message, "lbfgs", history, on_nonfinite,
+                   hit_max_iter=n_iter() >= max_iter)
 
 
 def _scipy(model, q0, *, gtol, max_iter, time_limit, history_size, callback, on_nonfinite):
@@ -316,9 +352,8 @@ def _scipy(model, q0, *, gtol, max_iter, time_limit, history_size, callback, on_
         f, g = fun(x)
         q = torch.as_tensor(x.reshape(shape), dtype=model.dtype)
         if not (math.isfinite(f) and np.isfinite(g).all()):
-            tracker.nonfinite += 1
-            tracker.evals += 1
-            return big, np.zeros_like(g)
+            tracker.reject()
+            return _backoff_value(tracker, big), np.zeros_like(g)
         tracker.record(q, torch.tensor(f, dtype=torch.float64), torch.as_tensor(g.reshape(shape)))
         return f, g
 
@@ -341,7 +376,8 @@ def _scipy(model, q0, *, gtol, max_iter, time_limit, history_size, callback, on_
     except _Converged:
         converged = not tracker.timed_out
         message = "converged: gradient RMS <= gtol" if converged else f"reached time_limit={time_limit}s"
-    return _finish(model, tracker, q0, converged, it[0], t0, message, "scipy", history, on_nonfinite)
+    return _finish(model, tracker, q0, converged, it[0], t0, message, "scipy", history, on_nonfinite,
+                   hit_max_iter=it[0] >= max_iter)
 
 
 def _stack(results: list[Result], method: str, t0: float) -> Result:

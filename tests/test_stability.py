@@ -1,0 +1,461 @@
+"""Numerical stability: small angles in float32, folds, inverted tetrahedra,
+the chart's poles, the bundle axis, extreme parameters, random states
+(hypothesis), and a solver that never loses work (issue 6).
+
+Every bound below was measured on this machine (2-core CPU, torch 2.13.0);
+the measured value is in a comment beside the assertion.
+"""
+import math
+import time
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import torchbundle as tb
+from torchbundle.energy.loads import radial_distance
+from torchbundle.energy.non_overlap import penalty
+from torchbundle.geometry import half_angle_ratio, safe_norm
+
+F64, F32 = torch.float64, torch.float32
+P_EULER = math.pi ** 2  # pinned Euler load of a filament with B = L = 1
+
+
+def rel(a, b):
+    return abs(float(a) - float(b)) / abs(float(b))
+
+
+def rod(n=16, load=0.0, b=1.0, boundary=None, dtype=F64, extra=()):
+    lat = tb.CartesianLattice(1, 1, n, 1.0)
+    boundary = tb.Pinned(1e3) if boundary is None else boundary
+    return tb.Model(lat, [tb.Bending(b, b), tb.AxialLoad(load), *extra], boundary=boundary, dtype=dtype)
+
+
+def assert_clean_outcome(res, model, time_limit=None):
+    """A solve either converged or says why not; its state is always finite
+    and is the state whose energy it reports."""
+    assert torch.isfinite(res.q).all(), res
+    assert torch.isfinite(res.energy).all(), res
+    assert all(math.isfinite(h) for h in np.ravel(res.history)), "history holds a non-finite energy"
+    if not bool(torch.as_tensor(res.converged).all()):
+        assert res.message and "converged" not in res.message.split(";")[0].split(":")[0], res.message
+    e = model.energy(res.q)
+    assert torch.allclose(e, res.energy.to(e.dtype), rtol=1e-10 if e.dtype == F64 else 1e-5, atol=0), (e, res.energy)
+    if time_limit is not None:
+        assert res.wall_time < time_limit + 5.0  # one iteration's slack beyond the limit, on a loaded machine
+
+
+# ---------------------------------------------------------------------------
+# Small angles in float32
+# ---------------------------------------------------------------------------
+
+def naive_bending(q, r):
+    """MODEL.md §3 bending with the cancelling form ``1 - p`` (what not to do)."""
+    t = tb.tangents(q)
+    p = (t[..., :-1, :] * t[..., 1:, :]).sum(-1)
+    return (2.0 / r) * ((1 - p) / (1 + p)).sum()
+
+
+def vector_bending(q, r):
+    """MODEL.md §3's cancellation-free vector form ``|t - t'|² / |t + t'|²``."""
+    t = tb.tangents(q)
+    dm, dp = t[..., :-1, :] - t[..., 1:, :], t[..., :-1, :] + t[..., 1:, :]
+    return (2.0 / r) * ((dm * dm).sum(-1) / (dp * dp).sum(-1)).sum()
+
+
+@pytest.mark.parametrize("angle", [1e-4, 1e-3, 1e-2])
+def test_float32_bending_keeps_full_precision_at_small_angles(angle):
+    n = 16
+    gen = torch.Generator().manual_seed(0)
+    q32 = ((torch.rand(2, 1, n, generator=gen, dtype=F64) * 2 - 1) * angle).float()
+    m64, m32 = rod(n, boundary=[]), rod(n, boundary=[], dtype=F32)  # bending only (the load is 0)
+    # The float64 energy of the same (float32-rounded) angles is the exact answer.
+    e64, g64 = m64.energy_and_grad(q32.double())
+    e32, g32 = m32.energy_and_grad(q32)
+    assert rel(e32, e64) < 1e-4  # measured 7e-8, 4e-8, 2e-10 at 1e-4, 1e-3, 1e-2
+    assert ((g32.double() - g64).norm() / g64.norm()).item() < 1e-4  # measured 3e-8, 6e-8, 6e-8
+    r = m32.lattice.r
+    assert rel(vector_bending(q32, r), e64) < 1e-4  # measured 7e-8, 3e-8, 9e-8
+    naive = naive_bending(q32, r)
+    if angle == 1e-4:
+        # 1 - p rounds to 0 in float32 (ulp 6e-8 > angle²/2 = 5e-9): every joint is lost.
+        assert rel(naive, e64) > 1e-2  # measured 1.0
+        # (Its autograd gradient is accurate, 3e-8: d(1 - p)/dq = -dp/dq does not cancel.)
+    elif angle == 1e-3:
+        assert rel(naive, e64) > 1e-2  # measured 7e-2
+
+
+# ---------------------------------------------------------------------------
+# Near a fold, p -> -1
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("dtype", [F64, F32])
+@pytest.mark.parametrize("gap", [0.3, 1e-3, 1e-5, 1e-9, 0.0])
+@pytest.mark.parametrize("angle", [0, 1])
+def test_fold_energy_and_gradient_are_finite(dtype, gap, angle):
+    """A joint folded back to within ``gap`` of π (in θ or φ): the clamp of
+    ``1 + p`` keeps the energy huge but finite and the gradient finite."""
+    model = rod(4, boundary=[], dtype=dtype)
+    q = torch.zeros(2, 1, 4, dtype=dtype)
+    q[angle, 0, 2:] = math.pi - gap
+    e, g = model.energy_and_grad(q)
+    assert torch.isfinite(e) and torch.isfinite(g).all()
+    if gap <= 1e-9:
+        # float64: 2 (2B/r)/sqrt(tiny) = 1.1e155; float32: 8/1e-30 * 2 = 1.6e31
+        assert e.item() > (1e150 if dtype == F64 else 1e30)
+    if gap == 0.3:
+        assert e.item() == pytest.approx(8 * math.tan((math.pi - 0.3) / 2) ** 2, rel=1e-5)
+
+
+class FoldProbe(tb.EnergyTerm):
+    """Adds nothing; records the largest ``(1-p)/(1+p)`` of every state evaluated."""
+
+    name = "fold_probe"
+
+    def __init__(self):
+        super().__init__()
+        self.seen = []
+
+    def energy(self, geom):
+        th, ph = geom.theta.detach(), geom.phi.detach()
+        self.seen.append(float(half_angle_ratio(th[..., :-1], ph[..., :-1], th[..., 1:], ph[..., 1:]).max()))
+        return geom.q.new_zeros(geom.batch_shape)
+
+
+@pytest.mark.parametrize("method", ["lbfgs", "scipy", "batched"])
+@pytest.mark.parametrize("dtype", [F64, F32])
+def test_solve_recovers_from_a_near_fold_start(method, dtype):
+    """Half the filament folded back to 0.01 rad from π, in tension: the first
+    steps see (1-p)/(1+p) = 4e4 and gradients of 1e6, the solve unfolds it to
+    the straight minimum and never stores a non-finite state."""
+    probe = FoldProbe()
+    model = rod(8, load=-1.0, boundary=tb.Pinned(10.0), dtype=dtype, extra=[probe])
+    q0 = torch.zeros(2, 1, 8, dtype=dtype)
+    q0[0, 0, 4:] = math.pi - 1e-2
+    res = tb.minimize(model, q0, method=method, gtol=1e-6 if dtype == F64 else 1e-3)
+    assert bool(res.converged), res
+    assert probe.seen[0] > 3e4  # measured 4.0e4
+    assert_clean_outcome(res, model)
+    # straight along +x: energy -N_x L = -1
+    assert res.energy.item() == pytest.approx(-1.0, abs=1e-5)
+    assert model.positions(res.q)[0, -1, 0].item() == pytest.approx(1.0, abs=1e-5)
+
+
+@pytest.mark.parametrize("method", ["scipy", "batched"])
+def test_solve_recovers_from_a_fold_within_1e6(method):
+    """Folded to 1e-6 rad from π: (1-p)/(1+p) = 4e12, gradient 1e17 at the start."""
+    probe = FoldProbe()
+    model = rod(8, load=-1.0, boundary=tb.Pinned(10.0), extra=[probe])
+    q0 = torch.zeros(2, 1, 8, dtype=F64)
+    q0[0, 0, 4:] = math.pi - 1e-6
+    res = tb.minimize(model, q0, method=method, gtol=1e-6)
+    assert probe.seen[0] > 1e12
+    assert bool(res.converged), res
+    assert res.energy.item() == pytest.approx(-1.0, abs=1e-6)
+    assert_clean_outcome(res, model)
+
+
+def test_float32_fold_that_overflows_is_a_clear_error():
+    """A fold whose energy overflows float32 (2B/r = 1.6e9 times 2e30) is +inf,
+    not NaN, and a solve from it says so."""
+    model = rod(8, b=1e8, dtype=F32)
+    q0 = torch.zeros(2, 1, 8, dtype=F32)
+    q0[0, 0, 4:] = math.pi
+    e = model.energy(q0)
+    assert torch.isinf(e) and e > 0
+    with pytest.raises(tb.NonFiniteError, match="not finite at the initial state") as info:
+        tb.minimize(model, q0)
+    assert torch.equal(info.value.result.q, q0) and not bool(info.value.result.converged)
+
+
+# ---------------------------------------------------------------------------
+# Inverted tetrahedra: the penalty's linear continuation
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("dtype", [F64, F32])
+@pytest.mark.parametrize("c2", [1.0, 100.0, 800.0])
+def test_penalty_gradient_never_nan(dtype, c2):
+    """h(u) of MODEL.md §3 on extreme u. Where exp(C2) overflows (float32 C2 = 100,
+    float64 C2 = 800) the energy of an inverted tetrahedron is +inf, but the
+    gradient at every u ≥ -1 stays exact: before the double-where fix it was
+    NaN there, at the reference state u = 1 too."""
+    u = torch.tensor([-1e30, -1e6, -2.0, -1.0, 0.0, 1.0, 1e3, 1e30], dtype=dtype, requires_grad=True)
+    c = torch.tensor(c2, dtype=dtype)
+    h = penalty(u, c)
+    (g,) = torch.autograd.grad(h.sum(), u)
+    assert not torch.isnan(h).any() and not torch.isnan(g).any()
+    assert (h >= 0).all()
+    upper = u.detach() > -1
+    expected = -c2 * torch.exp(-c2 * u.detach().double())
+    assert torch.allclose(g[upper].double(), expected[upper], rtol=1e-5, atol=1e-40)  # float32 denormals
+    if math.isfinite(math.exp(min(c2, 700)) * (1.0 if dtype == F64 else 0.0)) and c2 <= 100 and dtype == F64:
+        assert torch.isfinite(h[1:]).all() and torch.isfinite(g[1:]).all()
+        # linear below u = -1: slope -C2 exp(C2)
+        assert g[1].item() == pytest.approx(-c2 * math.exp(c2), rel=1e-12)
+
+
+@pytest.mark.parametrize("lattice", ["cartesian", "axisymmetric", "hexagonal"])
+def test_collapsed_and_reversed_states_are_finite(lattice):
+    """Extreme states of a full model: every filament reversed, every angle π, every edge along one direction (all nodes of a
+    layer collapse onto a line), and random angles up to 10⁴ rad.
+    Reversed (θ = π, φ = 0): every tetrahedron is inverted."""
+    lat = {"cartesian": lambda: tb.CartesianLattice(2, 3, 4, 2.0),
+           "axisymmetric": lambda: tb.AxisymmetricLattice(2, 4, 4, 2.0),
+           "hexagonal": lambda: tb.HexagonalLattice(1, 4, 2.0)}[lattice]()
+    load = tb.PinchLoad(0.1, 0.1) if lattice == "cartesian" else tb.RadialPinchLoad(0.1)
+    model = tb.Model(lat, [tb.Bending(1.0, 10.0), tb.Springs(0.01), tb.NonOverlap(1e-3, 10.0), tb.AxialLoad(0.5),
+                           load, tb.RotationLoad(0.1)], boundary=[tb.Pinned(100.0, twist=0.5), tb.ClampedJoint()])
+    shape = model.state_shape
+    gen = torch.Generator().manual_seed(1)
+    reversed_ = torch.zeros(shape, dtype=F64)
+    reversed_[0] = math.pi  # t = -e_x: the mirror image of the reference state
+    states = [reversed_, torch.full(shape, math.pi, dtype=F64),  # θ = φ = π is t = +e_x again
+              torch.stack([torch.full(shape[1:], 0.7, dtype=F64), torch.full(shape[1:], math.pi / 2, dtype=F64)]),
+              (torch.rand(shape, generator=gen, dtype=F64) * 2 - 1) * 1e4]
+    for q in states:
+        e, g = model.energy_and_grad(q)
+        assert torch.isfinite(e) and torch.isfinite(g).all(), (q.flatten()[:3], e)
+        for name, v in model.energies(q).items():
+            assert torch.isfinite(v), name
+    # reversed: every tetrahedron is inverted (u = -1: the mirror image)
+    u = model.term("non_overlap").reduced_volumes(model.geometry(states[0]))
+    assert torch.allclose(u, -torch.ones_like(u), atol=1e-9)
+
+
+def test_every_node_on_one_point_is_finite():
+    """Node positions that coincide (u = 0 in every tetrahedron, springs at
+    zero length would divide by d): energy and gradient of the penalty and of
+    safe_norm are finite for a collapsed set of nodes."""
+    x = torch.zeros(2, 3, 3, dtype=F64, requires_grad=True)
+    lat = tb.CartesianLattice(1, 2, 2, 1.0)
+    term = tb.NonOverlap(1.0, 5.0)
+    tb.Model(tb.CartesianLattice(2, 2, 2, 1.0), [term])
+    u = torch.zeros(term.v0.shape, dtype=F64, requires_grad=True)
+    h = penalty(u, torch.tensor(5.0, dtype=F64)).sum()
+    (g,) = torch.autograd.grad(h, u)
+    assert torch.isfinite(g).all() and torch.allclose(g, torch.full_like(g, -5.0))
+    (gn,) = torch.autograd.grad(safe_norm(x).sum(), x)
+    assert torch.equal(gn, torch.zeros_like(gn))
+    del lat
+
+
+# ---------------------------------------------------------------------------
+# The spherical chart's poles φ = ±π/2
+# ---------------------------------------------------------------------------
+
+def test_energies_are_smooth_at_the_poles():
+    """At φ = ±π/2 the azimuth θ is degenerate; tangents, nodes and every term
+    are still smooth functions of (θ, φ): gradcheck in float64 passes there."""
+    lat = tb.AxisymmetricLattice(1, 3, 3, 1.5)
+    model = tb.Model(lat, [tb.Bending(0.5, 2.0), tb.Springs(0.3), tb.NonOverlap(0.05, 1.0), tb.AxialLoad(0.2),
+                           tb.RadialPinchLoad(0.1), tb.RotationLoad(0.1)],
+                     boundary=[tb.Pinned(3.0, twist=0.2), tb.ClampedJoint()])
+    gen = torch.Generator().manual_seed(3)
+    q = (torch.rand(model.state_shape, generator=gen, dtype=F64) * 2 - 1) * 0.5
+    q[1, 0, 1] = math.pi / 2  # filament 0 points up on edge 1, filament 1 down
+    q[1, 1, 1] = -math.pi / 2
+    q[1, 2, :] = math.pi / 2  # filament 2 is vertical on every edge
+    q.requires_grad_(True)
+    assert torch.autograd.gradcheck(model.energy, (q,), eps=1e-6, atol=1e-6, rtol=1e-5)
+
+
+@pytest.mark.parametrize("method", ["lbfgs", "scipy", "batched"])
+@pytest.mark.parametrize("phi0", [math.pi / 2, math.pi / 2 + 0.5])
+def test_solve_through_the_pole(method, phi0):
+    """A free filament started vertical (φ = π/2) or leaning back past vertical
+    (φ = π/2 + 0.5, slightly bent), pulled by a tension above its reversed
+    Euler load (π²/4) in the x-z plane (θ = 0): every edge turns through the
+    pole to φ = 0, and the solve converges."""
+    model = rod(8, load=-5.0, boundary=[])
+    q0 = torch.zeros(2, 1, 8, dtype=F64)
+    q0[1] = phi0 + 0.05 * torch.sin(torch.arange(8, dtype=F64))
+    res = tb.minimize(model, q0, method=method, gtol=1e-7)
+    assert bool(res.converged), res
+    assert_clean_outcome(res, model)
+    assert model.positions(res.q)[0, -1, 0].item() == pytest.approx(1.0, abs=1e-8)
+    assert res.q[1].abs().max().item() < 1e-4  # every φ went from ≥ π/2 to 0
+
+
+# ---------------------------------------------------------------------------
+# The bundle axis, ρ = 0
+# ---------------------------------------------------------------------------
+
+def test_radial_distance_gradient_at_the_axis():
+    x = torch.tensor([[0.3, 0.0, 0.0], [0.0, 1e-150, 0.0], [1.0, 0.6, 0.8]], dtype=F64, requires_grad=True)
+    rho = radial_distance(x, torch.zeros(2, dtype=F64))
+    (g,) = torch.autograd.grad(rho.sum(), x)
+    assert torch.isfinite(g).all()
+    assert rho[0].item() == 0.0 and torch.equal(g[0], torch.zeros(3, dtype=F64))
+    assert torch.allclose(g[1], torch.tensor([0.0, 1.0, 0.0], dtype=F64))  # the tiny ρ keeps its unit gradient
+    assert torch.allclose(g[2], torch.tensor([0.0, 0.6, 0.8], dtype=F64))
+
+
+def test_boundary_filament_through_the_axis():
+    """A triangulated lattice whose hull filament 0 sits at distance r from the
+    axis: with θ = -π/2 its node 1 lies exactly on the axis (ρ = 0). The radial
+    pinch's energy and gradient are finite there and continuous with nearby states."""
+    pts = np.array([[1.0, 0.0], [-0.5, 0.8], [-0.5, -0.8]])  # centroid (0, 0)
+    lat = tb.TriangulatedLattice(pts, 4, 4.0)  # r = 1
+    model = tb.Model(lat, [tb.RadialPinchLoad(0.7), tb.Bending(0.1, 0.1), tb.Pinned(1.0)])
+    q = torch.zeros(model.state_shape, dtype=F64)
+    q[0, 0, 0] = -math.pi / 2
+    x = model.positions(q)
+    assert radial_distance(x[0, 1], lat.axis).item() == 0.0
+    e, g = model.energy_and_grad(q)
+    assert torch.isfinite(e) and torch.isfinite(g).all()
+    for d in (1e-6, -1e-6):
+        qd = q.clone()
+        qd[0, 0, 0] += d
+        assert model.energy(qd).item() == pytest.approx(e.item(), abs=1e-5)
+
+
+# ---------------------------------------------------------------------------
+# A user's buggy term: the solver never loses work
+# ---------------------------------------------------------------------------
+
+class NaNBeyond(tb.EnergyTerm):
+    """A user's buggy term: NaN once the end shortening passes ``limit``, else 0."""
+
+    name = "buggy"
+
+    def __init__(self, limit):
+        super().__init__()
+        self.limit = limit
+
+    def energy(self, geom):
+        short = geom.lattice.length - geom.x[..., :, -1, 0].sum(-1)
+        return torch.where(short > self.limit, torch.full_like(short, math.nan), torch.zeros_like(short))
+
+
+class _NaNGrad(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, short, limit):
+        ctx.save_for_backward(short)
+        ctx.limit = limit
+        return torch.zeros_like(short)
+
+    @staticmethod
+    def backward(ctx, grad):
+        (short,) = ctx.saved_tensors
+        return torch.where(short > ctx.limit, torch.full_like(short, math.nan), torch.zeros_like(short)) * grad, None
+
+
+class NaNGradBeyond(NaNBeyond):
+    """A finite (zero) energy whose gradient is NaN beyond ``limit``."""
+
+    name = "buggy_grad"
+
+    def energy(self, geom):
+        short = geom.lattice.length - geom.x[..., :, -1, 0].sum(-1)
+        return _NaNGrad.apply(short, self.limit)
+
+
+def buckling_with(term):
+    """A rod at 1.5 P_Euler: its minimum shortens by 26%, beyond the buggy term's 5%."""
+    return rod(8, 1.5 * P_EULER, extra=[term])
+
+
+@pytest.mark.parametrize("method", ["lbfgs", "scipy", "batched"])
+@pytest.mark.parametrize("buggy", [NaNBeyond, NaNGradBeyond])
+def test_nonfinite_region_keeps_best_state_and_says_so(method, buggy):
+    model = buckling_with(buggy(0.05))
+    q0 = model.initial_state(0)
+    e0 = model.energy(q0).item()
+    res = tb.minimize(model, q0, method=method, on_nonfinite="return", max_iter=2000)
+    assert not bool(res.converged)
+    assert "non-finite" in res.message, res.message
+    assert_clean_outcome(res, model)
+    assert res.energy.item() < e0
+    assert res.evaluations < 2000  # the lbfgs closure used to spend its whole 3*max_iter budget (6026) here
+    short = 1 - model.positions(res.q)[0, -1, 0].item()
+    assert short <= 0.05
+    with pytest.raises(tb.NonFiniteError, match="non-finite energy or gradient") as info:
+        tb.minimize(model, q0, method=method, max_iter=2000)
+    kept = info.value.result
+    assert kept is not None and torch.isfinite(kept.q).all() and kept.energy.item() < e0
+    assert all(math.isfinite(h) for h in np.ravel(kept.history))
+
+
+@pytest.mark.parametrize("method", ["lbfgs", "scipy", "batched"])
+def test_nonfinite_start_raises_with_the_start_kept(method):
+    model = buckling_with(NaNBeyond(-1.0))  # NaN everywhere
+    q0 = model.initial_state(0)
+    with pytest.raises(tb.NonFiniteError, match="initial state") as info:
+        tb.minimize(model, q0, method=method)
+    assert torch.equal(info.value.result.q.reshape(q0.shape), q0)
+    res = tb.minimize(model, q0, method=method, on_nonfinite="return")
+    assert not bool(res.converged) and torch.equal(res.q.reshape(q0.shape), q0)
+
+
+def test_batched_nonfinite_scene_does_not_stop_the_others():
+    """One scene of three runs into the buggy region: the other two converge."""
+    limits = [1.0, 0.05, 1.0]
+
+    class PerScene(tb.EnergyTerm):
+        name = "buggy"
+
+        def energy(self, geom):
+            short = geom.lattice.length - geom.x[..., :, -1, 0].sum(-1)
+            lim = torch.tensor(limits, dtype=short.dtype)
+            return torch.where(short > lim, torch.full_like(short, math.nan), torch.zeros_like(short))
+
+    model = rod(8, 1.5 * P_EULER, extra=[PerScene()])
+    q0 = model.initial_state([0, 1, 2])
+    res = tb.minimize(model, q0, method="batched", on_nonfinite="return")
+    assert res.converged.tolist() == [True, False, True]
+    assert res.status[1].startswith("stopped: trial steps")
+    assert torch.isfinite(res.q).all() and torch.isfinite(res.energy).all()
+
+
+# ---------------------------------------------------------------------------
+# Limits: max_iter and time_limit return the best state, not converged
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("method", ["lbfgs", "scipy", "batched"])
+def test_time_limit_returns_best_state(method):
+    model = rod(64, 1.3 * P_EULER)
+    q0 = model.initial_state(0)
+    e0 = model.energy(q0).item()
+    t = time.perf_counter()
+    res = tb.minimize(model, q0, method=method, gtol=1e-300, time_limit=0.3)
+    assert time.perf_counter() - t < 5.0
+    assert not bool(res.converged)
+    assert "time_limit" in res.message, res.message
+    assert res.energy.item() < e0
+    assert_clean_outcome(res, model, time_limit=0.3)
+    assert res.energy.item() <= min(np.ravel(res.history)) + 1e-12
+
+
+@pytest.mark.parametrize("method", ["lbfgs", "scipy", "batched"])
+def test_max_iter_returns_best_state_for_a_batch(method):
+    loads = torch.tensor([1.2, 1.4], dtype=F64) * P_EULER
+    model = rod(32, loads)
+    q0 = model.initial_state([0, 1])
+    e0 = model.energy(q0)
+    res = tb.minimize(model, q0, method=method, gtol=1e-12, max_iter=4)
+    assert not res.converged.any()
+    assert (res.iterations <= 4).all()
+    assert "max_iter" in res.message or "ITERATIONS" in res.message, res.message
+    assert (res.energy < e0).all()
+    assert_clean_outcome(res, model)
+
+
+# ---------------------------------------------------------------------------
+# Determinism
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("method", ["lbfgs", "scipy", "batched"])
+@pytest.mark.parametrize("dtype", [F64, F32])
+def test_same_seed_same_bits(method, dtype):
+    def solve():
+        lat = tb.AxisymmetricLattice(2, 4, 6, 3.0)
+        model = tb.Model(lat, [tb.Bending(1.0, 10.0), tb.Springs(0.01), tb.NonOverlap(1e-3, 1.0), tb.AxialLoad(0.8),
+                               tb.RadialPinchLoad(0.05)], boundary=[tb.Clamped(100.0), tb.Pinned(100.0)], dtype=dtype)
+        return tb.minimize(model, model.initial_state(7), method=method, max_iter=60)
+
+    a, b = solve(), solve()
+    assert torch.equal(a.q, b.q) and torch.equal(a.energy, b.energy)
+    assert a.history == b.history and int(a.iterations) == int(b.iterations)
+    assert a.q.dtype == dtype
