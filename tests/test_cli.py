@@ -1,0 +1,390 @@
+"""The Hydra command line (torchbundle/cli.py, config.py, collect.py, conf/)."""
+import csv
+import json
+import logging
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException
+from omegaconf import OmegaConf
+
+import torchbundle as tb
+from torchbundle import cli, collect
+from torchbundle.config import SolverConfig
+
+ROOT = Path(__file__).resolve().parent.parent
+CONF = ROOT / "conf"
+# A tiny scene: solves in well under a second.
+TINY = ["lattice.l=2", "lattice.m=4", "lattice.n=6", "lattice.length=4", "loads.nx=0.01", "loads.np=0.0",
+        "solver.gtol=1e-4", "solver.time_limit=null", "solver.max_iter=2000"]
+ENV = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", HYDRA_FULL_ERROR="0")
+
+
+def make_cfg(*overrides):
+    with initialize_config_dir(config_dir=str(CONF), version_base=None):
+        return compose(config_name="config", overrides=list(overrides))
+
+
+def python(*args, cwd=ROOT, timeout=300):
+    return subprocess.run([sys.executable, *args], cwd=cwd, env=ENV, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+# -- composition --------------------------------------------------------------
+def _experiments():
+    return sorted(p.relative_to(CONF / "experiment").with_suffix("").as_posix()
+                  for p in (CONF / "experiment").rglob("*.yaml"))
+
+
+@pytest.fixture
+def points_csv(tmp_path):
+    from torchbundle.lattice import hexagonal_points
+
+    p = tmp_path / "points.csv"
+    pts = hexagonal_points(1, 0.5)
+    p.write_text("y,z\n" + "\n".join(f"{float(y)!r},{float(z)!r}" for y, z in pts) + "\n")
+    return p
+
+
+@pytest.mark.parametrize("lattice", ["cartesian", "axisymmetric", "triangulated"])
+@pytest.mark.parametrize("bc", ["clamped", "pinned", "clamped_pinned"])
+def test_every_group_option_composes_and_builds(lattice, bc, points_csv):
+    extra = [f"lattice.points_file={points_csv}"] if lattice == "triangulated" else []
+    loads = ["loads.np=0", "loads.ny=0.01"] if lattice == "cartesian" else []
+    for solver, render in (("lbfgs", "on"), ("scipy", "off")):
+        cfg = make_cfg(f"lattice={lattice}", f"bc={bc}", f"solver={solver}", f"render={render}", "lattice.n=6",
+                       *extra, *loads)
+        assert cfg.lattice.kind == lattice and cfg.bc.kind == bc and cfg.solver.method == solver
+        assert cfg.render.enabled is (render == "on")
+        model = cli.build_model(cfg)
+        names = [t.name for t in model.terms]
+        assert ("clamped" in names) is (bc != "pinned") and ("pinned" in names) is (bc != "clamped")
+        assert model.lattice.kind == lattice
+
+
+@pytest.mark.parametrize("experiment", _experiments() or [None])
+def test_every_experiment_composes_and_builds(experiment, monkeypatch):
+    if experiment is None:
+        pytest.skip("no configs in conf/experiment yet")
+    # Experiments may place terms from their own folder (run with PYTHONPATH=experiments/<name>).
+    for d in sorted((ROOT / "experiments").glob("*/")):
+        monkeypatch.syspath_prepend(str(d))
+    cfg = make_cfg(f"experiment={experiment}")
+    model = cli.build_model(cfg)
+    e = model.energy(model.initial_state(int(cfg.seed)))
+    assert torch.isfinite(e).all()
+    if cfg.job != "solve":
+        from hydra.utils import get_method
+
+        assert callable(get_method(cfg.job))
+
+
+def test_defaults_and_schema():
+    cfg = make_cfg()
+    assert cfg.lattice.kind == "axisymmetric" and (cfg.lattice.l, cfg.lattice.m, cfg.lattice.n) == (5, 15, 40)
+    assert cfg.lattice.length == 24.0 and cfg.lattice.radius == 1.0
+    assert dict(cfg.material) | {} == {"b_int": 1.0, "b_ext": 10.0, "k": 0.01, "c1": 1e-3, "c2": 1.0, "c3": 1000.0,
+                                       "k_diag": None, "signed": True}
+    assert cfg.seed == 0 and cfg.solver.gtol == 1e-5 and cfg.job == "solve" and cfg.params == {}
+    assert cfg.terms == [] and cfg.render.field == "curvature" and cfg.dtype == "float64"
+    cart = make_cfg("lattice=cartesian")
+    assert (cart.lattice.l, cart.lattice.m, cart.lattice.n, cart.lattice.width, cart.lattice.height) == (5, 5, 40, 1, 1)
+    # The groups carry the keys the issue names.
+    assert set(cfg.loads) == {"nx", "ny", "nz", "np", "nrot"}
+    assert SolverConfig().time_limit is None
+
+
+def test_bad_overrides_fail_at_compose():
+    with pytest.raises(ConfigCompositionException) as e:
+        make_cfg("lattice.n=abc")
+    assert "Value 'abc' of type 'str' could not be converted to Integer" in str(e.value.__cause__)
+    with pytest.raises(ConfigCompositionException, match="Could not override 'lattice.nn'") as e:
+        make_cfg("lattice.nn=3")
+    assert "Key 'nn' not in 'LatticeConfig'" in str(e.value.__cause__)
+    with pytest.raises(ConfigCompositionException, match="Could not find 'lattice/hexagon'"):
+        make_cfg("lattice=hexagon")
+
+
+def test_bad_override_fails_on_the_command_line(tmp_path):
+    p = python("-m", "torchbundle", "lattice.n=abc", f"hydra.run.dir={tmp_path}")
+    assert p.returncode != 0
+    assert "Value 'abc' of type 'str' could not be converted to Integer" in p.stderr
+    assert "full_key: lattice.n" in p.stderr
+    assert not (tmp_path / "summary.json").exists()
+
+
+def test_bad_values_raise_naming_the_key(points_csv, tmp_path):
+    with pytest.raises(ValueError, match="loads.np .*cartesian"):
+        cli.build_model(make_cfg("lattice=cartesian", "loads.np=0.1"))
+    with pytest.raises(ValueError, match="loads.ny/loads.nz"):
+        cli.build_model(make_cfg("loads.ny=0.1"))
+    with pytest.raises(ValueError, match="lattice.kind must be one of"):
+        cli.build_lattice(make_cfg("lattice.kind=round"))
+    with pytest.raises(ValueError, match="bc.kind must be one of"):
+        cli.build_model(make_cfg("bc.kind=glued"))
+    with pytest.raises(ValueError, match="bc.clamp must be one of"):
+        cli.build_model(make_cfg("bc.clamp=glue"))
+    with pytest.raises(ValueError, match="dtype must be one of"):
+        cli.build_model(make_cfg("dtype=float16"))
+    with pytest.raises(ValueError, match="lattice.points_file: a triangulated lattice needs"):
+        cli.build_lattice(make_cfg("lattice=triangulated"))
+    with pytest.raises(ValueError, match="lattice.points_file: no such file"):
+        cli.build_lattice(make_cfg("lattice=triangulated", f"lattice.points_file={tmp_path / 'x.csv'}"))
+    bad = tmp_path / "bad.csv"
+    bad.write_text("y,z\n0,0\n1,oops\n")
+    with pytest.raises(ValueError, match="line 3 is not numbers"):
+        cli.read_points(bad)
+    bad.write_text("0,0,1,4\n")
+    with pytest.raises(ValueError, match="expected y, z or y, z, stiff"):
+        cli.read_points(bad)
+    with pytest.raises(ValueError, match="threads must be >= 1"):
+        cli.run(make_cfg("threads=0"), outdir=tmp_path)
+    with pytest.raises(TypeError, match="cfg must be an OmegaConf DictConfig"):
+        cli.build_model({"lattice": {}})
+    with pytest.raises(TypeError, match="unknown overrides \\['nxx'\\]"):
+        cli.build_model(make_cfg(), nxx=1.0)
+    with pytest.raises(ValueError, match="outdir: not inside a Hydra run"):
+        cli.run(make_cfg(*TINY))
+
+
+def test_triangulated_points_file_with_stiff_column(tmp_path):
+    p = tmp_path / "pts.csv"
+    p.write_text("# a square with a centre\ny,z,stiff\n0,0,1\n1,0,1\n1,1,0\n0,1,1\n0.5,0.5,0\n")
+    lat = cli.build_lattice(make_cfg("lattice=triangulated", f"lattice.points_file={p}", "lattice.n=5"))
+    assert isinstance(lat, tb.TriangulatedLattice) and lat.num_filaments == 5 and lat.n == 5
+    assert lat.stiff.tolist() == [True, True, False, True, False]
+    assert lat.boundary.tolist() == [True, True, True, True, False]  # the hull
+
+
+# -- the model map ---------------------------------------------------------------
+def test_build_model_assembles_only_nonzero_terms():
+    names = lambda m: [t.name for t in m.terms]  # noqa: E731
+    m = cli.build_model(make_cfg("loads.nx=0.3", "loads.np=0.1", "loads.nrot=0.0"))
+    assert names(m) == ["bending", "springs", "non_overlap", "axial", "radial_pinch", "clamped", "pinned"]
+    assert float(m.term("axial").force) == 0.3 and float(m.term("radial_pinch").force) == 0.1
+    assert float(m.term("bending").b_ext) == 10.0 and float(m.term("pinned").c3) == 1000.0
+    m = cli.build_model(make_cfg("lattice=cartesian", "loads.nx=0", "loads.np=0", "loads.nz=0.02", "bc=pinned",
+                                 "loads.nrot=0.01", "material.c1=0", "bc.twist=0.1"))
+    assert names(m) == ["bending", "springs", "pinch", "rotation", "pinned"]
+    assert float(m.term("pinch").force_y) == 0.0 and float(m.term("pinch").force_z) == 0.02
+    assert float(m.term("pinned").twist) == 0.1
+    m = cli.build_model(make_cfg("bc=clamped", "bc.clamp=joint", "loads.np=0"))
+    assert names(m) == ["bending", "springs", "non_overlap", "axial", "clamped_joint"]
+    m = cli.build_model(make_cfg("dtype=float32"))
+    assert m.dtype == torch.float32
+
+
+def test_build_model_overrides_make_a_batch():
+    cfg = make_cfg(*TINY)
+    m = cli.build_model(cfg, nx=torch.tensor([0.0, 0.01, 0.02]), np=0.005, c3=50.0)
+    assert m.batch_size() == 3 and float(m.term("radial_pinch").force) == 0.005
+    assert float(m.term("clamped").c3) == 50.0
+    q = m.initial_state([0, 1, 2])
+    assert m.energy(q).shape == (3,)
+    lat = tb.AxisymmetricLattice(2, 5, 6, 4.0)
+    assert cli.build_model(cfg, lattice=lat).lattice.num_filaments == 10
+
+
+# -- extension keys: terms and job ------------------------------------------------
+class ConstantTerm(tb.EnergyTerm):
+    """A user's term: a constant energy ``coef`` (placed by Hydra ``_target_``)."""
+
+    name = "constant"
+
+    def __init__(self, coef=1.0):
+        super().__init__()
+        self.coefficient("coef", coef, nonnegative=False)
+
+    def is_zero(self):
+        return bool((self.coef == 0).all())
+
+    def energy(self, geom):
+        return self.coef * geom.x.new_ones(geom.batch_shape)
+
+
+def job_probe(cfg, outdir):
+    """An analysis job: ``job=test_cli.job_probe``."""
+    (outdir / "probe.txt").write_text(str(cfg.params.get("value")))
+    return {"value": cfg.params.get("value"), "label": "probe"}
+
+
+def not_a_dict_job(cfg, outdir):
+    return 3
+
+
+def with_terms(cfg, terms):
+    # As an experiment config would set them (conf/terms/ is a config group, so a
+    # command-line "terms=[...]" override is read as a group choice).
+    OmegaConf.update(cfg, "terms", terms, merge=False)
+    return cfg
+
+
+def test_extra_terms_are_instantiated_and_appended(tmp_path):
+    cfg = with_terms(make_cfg(*TINY, "render=off"), [{"_target_": "test_cli.ConstantTerm", "coef": 2.5}])
+    m = cli.build_model(cfg)
+    assert m.terms[-3].name == "constant" and float(m.term("constant").coef) == 2.5
+    s = cli.run(cfg, outdir=tmp_path)
+    assert s["energies"]["constant"] == 2.5
+    zero = cli.build_model(with_terms(make_cfg(*TINY), [{"_target_": "test_cli.ConstantTerm", "coef": 0}]))
+    assert zero.term("constant") is None  # a zero coefficient is not assembled
+    with pytest.raises(TypeError, match=r"terms\[0\]: collections.OrderedDict made a OrderedDict"):
+        cli.build_model(with_terms(make_cfg(*TINY), [{"_target_": "collections.OrderedDict"}]))
+    with pytest.raises(ValueError, match=r"terms\[0\] must be a mapping with a _target_"):
+        cli.build_model(with_terms(make_cfg(*TINY), [3]))
+
+
+def test_job_dispatch(tmp_path):
+    cfg = make_cfg("job=test_cli.job_probe", "+params.value=7")
+    s = cli.run(cfg, outdir=tmp_path)
+    assert s["value"] == 7 and s["label"] == "probe" and s["job"] == "test_cli.job_probe"
+    assert (tmp_path / "probe.txt").read_text() == "7"
+    assert json.loads((tmp_path / "summary.json").read_text())["value"] == 7
+    assert not (tmp_path / "result.npz").exists()
+    with pytest.raises(ValueError, match="job: cannot import 'test_cli.nope'"):
+        cli.run(make_cfg("job=test_cli.nope", "resume=false"), outdir=tmp_path / "b")
+    with pytest.raises(TypeError, match="must return a dict"):
+        cli.run(make_cfg("job=test_cli.not_a_dict_job"), outdir=tmp_path / "c")
+    assert not (tmp_path / "c" / "summary.json").exists()
+
+
+# -- end to end -----------------------------------------------------------------
+def test_run_end_to_end_in_process(tmp_path, caplog):
+    cfg = make_cfg(*TINY, "render=on", "render.side_size=[400,160]", "render.end_size=[200,200]",
+                   "solver.log_every=5", f"outdir={tmp_path}")
+    with caplog.at_level(logging.INFO, logger="torchbundle"):
+        s = cli.run(cfg)
+    for f in ("result.npz", "summary.json", "bundle.vtm", "side.png", "end.png"):
+        assert (tmp_path / f).is_file(), f
+    assert s["converged"] is True and s["grad_rms"] <= 1e-4 and s["iterations"] > 5
+    assert s["loads"]["nx"] == 0.01 and s["lattice"]["l"] == 2 and s["num_filaments"] == 8
+    assert s["files"] == {"result": "result.npz", "vtm": "bundle.vtm", "side_png": "side.png", "end_png": "end.png"}
+    res = tb.load_result(tmp_path / "result.npz")
+    model = cli.build_model(OmegaConf.create(res.config_yaml))
+    q = torch.as_tensor(res.q)
+    e = model.energies(q)
+    assert list(e) == list(s["energies"]) == list(res.energies)
+    for k, v in e.items():
+        assert float(v) == pytest.approx(s["energies"][k], rel=1e-12, abs=1e-15)
+    assert sum(s["energies"].values()) == pytest.approx(s["energy"], rel=1e-12)
+    assert np.array_equal(res.positions, model.positions(q).numpy())
+    msgs = [r.getMessage() for r in caplog.records]
+    progress = [m for m in msgs if m.startswith("iter ")]
+    assert len(progress) >= 2 and "grad_rms" in progress[0] and "energy" in progress[0]
+    final = [m for m in msgs if m.startswith("done:")]
+    assert len(final) == 1 and "converged True" in final[0] and "bending" in final[0]
+    assert str(tmp_path / "side.png") in final[0] and str(tmp_path / "result.npz") in final[0]
+
+
+def test_resume_skips_complete_and_redoes_incomplete(tmp_path, caplog):
+    cfg = make_cfg(*TINY, "render=off")
+    first = cli.run(cfg, outdir=tmp_path)
+    stamp = (tmp_path / "result.npz").stat().st_mtime_ns
+    with caplog.at_level(logging.INFO, logger="torchbundle"):
+        again = cli.run(cfg, outdir=tmp_path)
+    assert again["skipped"] is True and again["energy"] == first["energy"]
+    assert (tmp_path / "result.npz").stat().st_mtime_ns == stamp
+    assert any("skipping" in r.getMessage() for r in caplog.records)
+    # A crashed run (no summary.json) is redone.
+    (tmp_path / "summary.json").unlink()
+    redo = cli.run(cfg, outdir=tmp_path)
+    assert "skipped" not in redo and (tmp_path / "summary.json").exists()
+    # A different scene in the same folder is not mistaken for this one.
+    other = cli.run(make_cfg(*TINY, "render=off", "loads.nx=0.02"), outdir=tmp_path)
+    assert "skipped" not in other and other["loads"]["nx"] == 0.02
+    # resume=false always reruns.
+    assert "skipped" not in cli.run(make_cfg(*TINY, "render=off", "loads.nx=0.02", "resume=false"),
+                                    outdir=tmp_path)
+
+
+def test_progress_log_every_n_iterations():
+    lines = []
+
+    class L:
+        def info(self, fmt, *args):
+            lines.append(fmt % args)
+
+    p = cli.ProgressLog(every=3, seconds=1e9, logger=L())
+    for i in range(1, 10):
+        p(tb.IterationInfo(i, 1.0 / i, 0.1 / i, 0.01 * i, 2 * i))
+    # the first call (no line yet) and iterations 3, 6, 9
+    assert len(lines) == 4 and lines[1].startswith("iter      3") and "evals 6" in lines[1]
+
+
+def test_cli_subprocess_end_to_end(tmp_path):
+    run_dir = tmp_path / "run"
+    p = python("-m", "torchbundle", *TINY, "render=off", "name=sub", f"hydra.run.dir={run_dir}")
+    assert p.returncode == 0, p.stderr[-3000:]
+    out = p.stdout + p.stderr
+    assert "done:" in out and str(run_dir / "result.npz") in out
+    s = json.loads((run_dir / "summary.json").read_text())
+    assert s["name"] == "sub" and s["converged"] is True
+    assert (run_dir / ".hydra" / "config.yaml").is_file() and (run_dir / "bundle.vtm").is_file()
+    assert tb.load_result(run_dir / "result.npz").config.lattice.n == 6
+
+
+def hydra_main(monkeypatch, *args):
+    """``torchbundle ARGS`` in this process (saves a Python start-up per call)."""
+    from torchbundle.__main__ import main
+
+    monkeypatch.setattr(sys, "argv", ["torchbundle", *args])
+    main()
+
+
+@pytest.mark.parametrize("launcher", ["basic", "joblib"])
+def test_multirun_sweep_collect_and_resume(tmp_path, launcher, monkeypatch, capsys):
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    sweep = tmp_path / "sweep"
+    args = ["-m", *TINY, "render=off", "loads.nx=0.0,0.01", f"hydra.sweep.dir={sweep}"]
+    if launcher == "joblib":
+        args += ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]
+    hydra_main(monkeypatch, *args)
+    summaries = sorted(sweep.rglob("summary.json"))
+    assert len(summaries) == 2
+    assert "loads.nx=0.0," in summaries[0].parent.name and "loads.nx=0.01," in summaries[1].parent.name
+    nx = [json.loads(s.read_text())["loads"]["nx"] for s in summaries]
+    assert nx == [0.0, 0.01]
+    out, rows = collect.collect(sweep)
+    with open(out) as f:
+        table = list(csv.DictReader(f))
+    assert len(table) == 2 and [float(r["loads.nx"]) for r in table] == nx
+    assert {"path", "energy", "energies.bending", "converged", "wall_time", "iterations"} <= set(table[0])
+    if launcher == "basic":
+        # A rerun of the same sweep skips the finished scene and redoes the unfinished one.
+        summaries[1].unlink()
+        capsys.readouterr()
+        hydra_main(monkeypatch, *args)
+        log = capsys.readouterr()
+        log = log.out + log.err
+        assert log.count("skipping") == 1 and log.count("done:") == 1, log
+        assert summaries[1].exists()
+
+
+def test_collect_command_line(tmp_path, capsys):
+    for i, nx in enumerate((0.1, 0.2)):
+        d = tmp_path / f"job{i}"
+        d.mkdir()
+        (d / "summary.json").write_text(json.dumps({"energy": i, "loads": {"nx": nx}, "energies": {"bending": 1.0}}))
+    assert collect.main([str(tmp_path), "-o", str(tmp_path / "t.csv")]) == 0
+    assert "2 scenes" in capsys.readouterr().out
+    rows = list(csv.DictReader(open(tmp_path / "t.csv")))
+    assert rows[1] == {"path": "job1", "energy": "1", "loads.nx": "0.2", "energies.bending": "1.0"}
+    assert collect.main([str(tmp_path / "empty")]) == 2
+    assert "is not a directory" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert collect.main([str(tmp_path / "empty")]) == 2
+    assert "no summary.json" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_multirun_submitit_local(tmp_path):
+    sweep = tmp_path / "sweep"
+    p = python("-m", "torchbundle", "-m", *TINY, "render=off", "loads.nx=0.0,0.01", f"hydra.sweep.dir={sweep}",
+               "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=5", timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert len(list(sweep.rglob("summary.json"))) == 2
