@@ -22,7 +22,9 @@ Labels, checked in this order (the first that applies wins):
 "Buckled" uses the non-affine deflection
 (:func:`~torchbundle.analysis.measures.nonaffine_deflection`): a uniform
 pinch or a rigid twist of the cross-section is not buckling, filaments
-deflecting on their own are. The interior filaments are those off the
+deflecting on their own are; a filament whose end shortening exceeds a
+threshold is buckled too (a folded-back, collapsed filament can end with
+hardly any lateral deflection). The interior filaments are those off the
 lattice's boundary (all of them when every filament is on the boundary,
 e.g. a single filament).
 """
@@ -46,6 +48,8 @@ class Thresholds:
     Attributes:
         buckle: a filament is buckled when its largest non-affine deflection
             exceeds ``buckle · L`` (default 0.005: 0.12 for L = 24).
+        shortening: a filament is also buckled when its end shortening
+            exceeds this (default 0.02; a pinch alone shortens by ~1e-3).
         tangential: torsional when at least this fraction of the buckled
             interior filaments has its largest deflection mainly tangential
             (``|d·ê_t| > |d·ê_r|``; default 0.6).
@@ -63,6 +67,7 @@ class Thresholds:
     """
 
     buckle: float = 0.005
+    shortening: float = 0.02
     tangential: float = 0.6
     rotation: float = 0.02
     pinch: float = 0.01
@@ -132,6 +137,18 @@ def classify(model: Model, q: torch.Tensor, thresholds: Thresholds | None = None
     """
     if not isinstance(model, Model):
         raise TypeError(f"model must be a torchbundle Model, got {type(model).__name__}")
+    q = model.check_state(q)
+    if q.ndim > 4:
+        raise ValueError(f"q must be (2, F, n) or (S, 2, F, n), got {tuple(q.shape)}")
+    with torch.no_grad():
+        x = model.positions(q.detach())
+    return classify_positions(model.lattice, x, thresholds, **overrides)
+
+
+def classify_positions(lattice, x: torch.Tensor, thresholds: Thresholds | None = None,
+                       **overrides) -> Classification:
+    """:func:`classify` from node positions ``x`` (F, n+1, 3) or (S, F, n+1, 3) of ``lattice``
+    (for states built by hand, or read back from a result file)."""
     if thresholds is None:
         thresholds = Thresholds()
     elif not isinstance(thresholds, Thresholds):
@@ -142,16 +159,15 @@ def classify(model: Model, q: torch.Tensor, thresholds: Thresholds | None = None
         if bad:
             raise TypeError(f"unknown threshold(s) {bad}; Thresholds has {sorted(names)}")
         thresholds = Thresholds(**{**asdict(thresholds), **overrides})
-    q = model.check_state(q)
-    batched = q.ndim == 4
-    if q.ndim > 4:
-        raise ValueError(f"q must be (2, F, n) or (S, 2, F, n), got {tuple(q.shape)}")
-    qb = q if batched else q[None]
-    lat = model.lattice
+    x = M._check(x, lattice)
+    batched = x.ndim == 4
+    if x.ndim > 4:
+        raise ValueError(f"x must be (F, n+1, 3) or (S, F, n+1, 3), got {tuple(x.shape)}")
+    x = x if batched else x[None]
+    lat = lattice
     th = thresholds
     L = lat.length
     with torch.no_grad():
-        x = model.positions(qb.detach())
         short = M.end_shortening(x, lat)                     # (S, F)
         maxdef = M.max_deflection(x, lat)                    # (S, F)
         na = torch.linalg.vector_norm(M.nonaffine_deflection(x, lat), dim=-1).amax(-1)  # (S, F)
@@ -168,8 +184,8 @@ def classify(model: Model, q: torch.Tensor, thresholds: Thresholds | None = None
         interior = torch.ones_like(lat.boundary)
     outer_ring = int(M.ring_index(lat).max())
     labels, alternating, meas = [], [], []
-    for s in range(qb.shape[0]):
-        buckled = interior & (na[s] > th.buckle * L)
+    for s in range(x.shape[0]):
+        buckled = interior & ((na[s] > th.buckle * L) | (short[s] > th.shortening))
         nb = int(buckled.sum())
         tang = (code[s][buckled].abs() == 2).sum().item() / nb if nb else 0.0
         bt = bool(lines[s].any()) if lines.shape[-1] else False
@@ -210,4 +226,4 @@ def classify(model: Model, q: torch.Tensor, thresholds: Thresholds | None = None
     return Classification(labels, alternating, meas, th, batched)
 
 
-__all__ = ["LABELS", "Thresholds", "Classification", "classify"]
+__all__ = ["LABELS", "Thresholds", "Classification", "classify", "classify_positions"]

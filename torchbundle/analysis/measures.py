@@ -174,7 +174,8 @@ def ring_index(lattice: Lattice) -> torch.Tensor:
 
     Axisymmetric: ``i - 1``. Cartesian: concentric rectangles, from the
     depth ``min(i-1, j-1, l-i, m-j)`` below the boundary (outer rectangle =
-    highest ring). Triangulated: convex-hull peeling (hull = highest ring).
+    highest ring). Triangulated: convex-hull peeling, points on the hull's edges included
+    (hull = highest ring).
     """
     kind = lattice.kind
     if kind == "axisymmetric":
@@ -193,7 +194,10 @@ def ring_index(lattice: Lattice) -> torch.Tensor:
             hull = remaining
         else:
             try:
-                hull = remaining[np.unique(ConvexHull(pts[remaining]).vertices)]
+                eq = ConvexHull(pts[remaining]).equations  # (facets, 3): a·p + b <= 0 inside
+                dist = np.abs(pts[remaining] @ eq[:, :2].T + eq[:, 2]).min(axis=1)
+                scale = np.ptp(pts[remaining], axis=0).max()
+                hull = remaining[dist <= 1e-9 * scale]  # vertices and points on hull edges
             except QhullError:  # collinear leftovers: one last ring
                 hull = remaining
         layer[hull] = depth
@@ -233,8 +237,11 @@ def breakthrough_lines(x: torch.Tensor, lattice: Lattice, margin: float = 0.0) -
     the four faces (order: top, bottom, right, left) and each line crossing it
     (a column ``j`` for top/bottom, a row ``i`` for right/left), the filaments
     of that line with ``s0 = n̂·p0 >= 0`` must all have mean
-    ``s̄ = mean_k n̂·p[f,k] > s0 + margin · h`` (``h`` the half extent,
-    ``H/2`` or ``W/2``): the whole half-column bulges out through the face.
+    ``s̄ = mean_k n̂·(p0[f] + d'[f,k]) > s0 + margin · h`` (``h`` the half
+    extent, ``H/2`` or ``W/2``): the whole half-column bulges out through the
+    face. ``d'`` is the non-affine deflection (:func:`nonaffine_deflection`):
+    unlike a circle, a rectangle's faces move under a rigid rotation or a
+    uniform shear, which are not breakthrough.
     ``J = 2 m + 2 l``. A direction with one filament has no faces (no lines).
 
     Triangulated lattices have no spokes: ``J = 0`` (no breakthrough measure).
@@ -247,8 +254,8 @@ def breakthrough_lines(x: torch.Tensor, lattice: Lattice, margin: float = 0.0) -
         return out.reshape(batch + (l, m)).all(-2)
     if lattice.kind != "cartesian":
         return torch.zeros(batch + (0,), dtype=torch.bool, device=x.device)
-    p = x[..., 1:] - lattice.axis
     p0, _, _ = frame(lattice)
+    p = p0[:, None, :] + nonaffine_deflection(x, lattice)
     i, j = lattice.ij[:, 0], lattice.ij[:, 1]
     lines = []
     faces = []
