@@ -183,7 +183,8 @@ def scipy_hessp(model: Model, shape=None) -> Callable:
         q = torch.as_tensor(np.asarray(x).reshape(shape), dtype=model.dtype, device=model.device).requires_grad_(True)
         v = torch.as_tensor(np.asarray(p).reshape(shape), dtype=model.dtype, device=model.device)
         with torch.enable_grad():
-            (g,) = torch.autograd.grad(model.energy(q).sum(), q, create_graph=True)
+            # Eager even after tb.compile: compiled graphs have no double backward.
+            (g,) = torch.autograd.grad(model._energy_eager(q).sum(), q, create_graph=True)
             (hv,) = torch.autograd.grad((g * v).sum(), q)
         return hv.detach().cpu().numpy().astype(np.float64).ravel()
 
