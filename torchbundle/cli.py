@@ -350,8 +350,12 @@ def write_outputs(outdir, cfg, model: Model, result: Result, extra: dict | None 
                 stiff_opacity=r.stiff_opacity, tube_radius=r.tube_radius, side_size=tuple(r.side_size),
                 end_size=tuple(r.end_size)))
     summary = summary_record(cfg, model, result)
-    # Analysis: a label and measures of the shape belong here, e.g.
-    #   summary["label"] = classify(model, result); summary["measures"] = measures(model, result)
+    from .analysis import classify  # the behaviour label and the measures behind it
+
+    cls = classify(model, q)
+    summary["label"] = cls.labels if cls.batched else cls.label
+    summary["alternating"] = cls.alternating if cls.batched else cls.alternating[0]
+    summary["measures"] = cls.measures if cls.batched else cls.measures[0]
     if extra:
         summary.update(extra)
     summary["files"] = {k: p.name for k, p in paths.items()}
