@@ -459,3 +459,132 @@ def test_same_seed_same_bits(method, dtype):
     assert torch.equal(a.q, b.q) and torch.equal(a.energy, b.energy)
     assert a.history == b.history and int(a.iterations) == int(b.iterations)
     assert a.q.dtype == dtype
+
+
+# ---------------------------------------------------------------------------
+# Sweeps: an interrupt loses no finished run, and a rerun resumes
+# ---------------------------------------------------------------------------
+
+TINY = ["lattice.l=1", "lattice.m=3", "lattice.n=4", "lattice.length=2", "loads.np=0.0", "solver.gtol=1e-3",
+        "solver.time_limit=null", "solver.max_iter=2000", "render=off"]
+SWEEP_NX = (0.0, 0.005, 0.01, 0.015)
+
+
+def make_cfg(*overrides):
+    from hydra import compose, initialize_config_dir
+
+    from torchbundle import cli
+
+    with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
+        return compose(config_name="config", overrides=list(overrides))
+
+
+def sweep(root, **kw):
+    """A sequential sweep over the axial load, one folder per scene; returns the summaries."""
+    from torchbundle import cli
+
+    return [cli.run(make_cfg(*TINY, f"loads.nx={nx}", f"name=s{i}"), outdir=root / f"s{i}")
+            for i, nx in enumerate(SWEEP_NX)]
+
+
+def leftovers(root):
+    """Temporary files of interrupted atomic writes."""
+    return sorted(p.name for p in root.rglob("*") if ".tmp" in p.name)
+
+
+def interrupt_scene(monkeypatch, name, after=3):
+    """Make the solve of scene ``name`` raise KeyboardInterrupt (Ctrl-C) after ``after`` iterations."""
+    from torchbundle import cli
+
+    real = cli.minimize
+
+    def minimize(model, q0, **kw):
+        cb = kw.get("callback")
+
+        def interrupting(info):
+            if cb is not None:
+                cb(info)
+            if info.iteration >= after and current["name"] == name:
+                raise KeyboardInterrupt
+
+        kw["callback"] = interrupting
+        return real(model, q0, **kw)
+
+    current = {"name": None}
+    real_solve_scene = cli.solve_scene
+
+    def solve_scene(cfg, *a, **kw):
+        current["name"] = cfg.name
+        return real_solve_scene(cfg, *a, **kw)
+
+    monkeypatch.setattr(cli, "minimize", minimize)
+    monkeypatch.setattr(cli, "solve_scene", solve_scene)
+
+
+def test_interrupted_sweep_keeps_finished_runs_and_resumes(tmp_path, monkeypatch):
+    interrupt_scene(monkeypatch, "s2")
+    with pytest.raises(KeyboardInterrupt):
+        sweep(tmp_path)
+    monkeypatch.undo()
+    for i in (0, 1):
+        assert (tmp_path / f"s{i}" / "summary.json").is_file()
+        assert tb.load_result(tmp_path / f"s{i}" / "result.npz").q.shape == (2, 3, 4)
+    assert not (tmp_path / "s2" / "summary.json").exists() and not (tmp_path / "s2" / "result.npz").exists()
+    assert not (tmp_path / "s3").exists()
+    assert leftovers(tmp_path) == []
+    stamps = {i: (tmp_path / f"s{i}" / "result.npz").stat().st_mtime_ns for i in (0, 1)}
+    again = sweep(tmp_path)
+    assert [bool(s.get("skipped")) for s in again] == [True, True, False, False]
+    for i in (0, 1):
+        assert (tmp_path / f"s{i}" / "result.npz").stat().st_mtime_ns == stamps[i]
+    assert all(s["converged"] for s in again)
+    # A third pass finds everything done.
+    assert all(s.get("skipped") for s in sweep(tmp_path))
+
+
+def test_interrupt_while_writing_leaves_the_old_result_intact(tmp_path, monkeypatch):
+    """Ctrl-C in the middle of rewriting result.npz: the previous file is
+    untouched under its name, no temporary file is left, and the scene is
+    marked incomplete, so a rerun redoes it."""
+    from torchbundle import cli
+
+    cfg = make_cfg(*TINY, "loads.nx=0.01")
+    cli.run(cfg, outdir=tmp_path)
+    before = (tmp_path / "result.npz").read_bytes()
+    real_savez = np.savez
+
+    def savez(f, **arrays):
+        f.write(b"PK\x03\x04 half a file")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(np, "savez", savez)
+    with pytest.raises(KeyboardInterrupt):
+        cli.run(make_cfg(*TINY, "loads.nx=0.01", "resume=false"), outdir=tmp_path)
+    monkeypatch.setattr(np, "savez", real_savez)
+    assert (tmp_path / "result.npz").read_bytes() == before
+    assert leftovers(tmp_path) == []
+    assert not (tmp_path / "summary.json").exists()
+    redo = cli.run(cfg, outdir=tmp_path)
+    assert not redo.get("skipped") and redo["converged"]
+
+
+@pytest.mark.parametrize("damage", ["truncated", "missing"])
+def test_resume_redoes_a_scene_whose_result_is_damaged(tmp_path, damage, caplog):
+    """summary.json says complete, but result.npz was truncated (a bad copy) or
+    deleted: resume does not trust it and redoes the scene."""
+    import logging
+
+    from torchbundle import cli
+
+    cfg = make_cfg(*TINY, "loads.nx=0.01")
+    first = cli.run(cfg, outdir=tmp_path)
+    path = tmp_path / "result.npz"
+    if damage == "truncated":
+        path.write_bytes(path.read_bytes()[:200])
+    else:
+        path.unlink()
+    with caplog.at_level(logging.WARNING, logger="torchbundle"):
+        redo = cli.run(cfg, outdir=tmp_path)
+    assert not redo.get("skipped")
+    assert any("redoing the scene" in r.getMessage() for r in caplog.records)
+    assert tb.load_result(path).energy == pytest.approx(first["energy"], rel=1e-12)

@@ -338,6 +338,9 @@ def write_outputs(outdir, cfg, model: Model, result: Result, extra: dict | None 
 
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
+    # The folder is incomplete until the new summary.json lands: an interrupted
+    # rewrite must not leave an old summary beside new files (resume would skip it).
+    (outdir / "summary.json").unlink(missing_ok=True)
     paths: dict[str, Path] = {}
     paths["result"] = save_solve(outdir / "result.npz", model, result, config_yaml(cfg))
     q = result.q
@@ -390,6 +393,19 @@ def _complete(outdir: Path, cfg) -> dict | None:
     if s.get("config_hash") != config_hash(cfg):
         log.warning("%s holds a run of a different config: redoing it", outdir)
         return None
+    files = s.get("files") or {}
+    for name in files.values():
+        if not (outdir / name).is_file():
+            log.warning("%s: %s, listed in summary.json, is missing: redoing the scene", outdir, name)
+            return None
+    if "result" in files:
+        from .io import load_result
+
+        try:
+            load_result(outdir / files["result"])
+        except ValueError as exc:
+            log.warning("%s: redoing the scene: %s", outdir, exc)
+            return None
     return s
 
 
