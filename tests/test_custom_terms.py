@@ -200,3 +200,23 @@ def test_plugin_fixture(bundle_lattice, bundle_random_state):
     q = bundle_random_state(model, 3)
     assert q.shape == (2, bundle_lattice.num_filaments, bundle_lattice.n)
     assert bundle_lattice.kind in tbt.KINDS
+
+
+def test_custom_term_experiment_runs_end_to_end(tmp_path):
+    """conf/experiment/custom_term.yaml places the user's ConfiningTube by
+    _target_ and the built-in Containment from conf/terms; cli.run solves it."""
+    from hydra import compose, initialize_config_dir
+
+    from torchbundle import cli
+
+    with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
+        cfg = compose(config_name="config", overrides=[
+            "experiment=custom_term", "lattice.n=4", "solver=scipy", "solver.max_iter=30", "render=off",
+            f"outdir={tmp_path}"])
+    model = cli.build_model(cfg)
+    names = [t.name for t in model.terms]
+    assert "tube" in names and "containment" in names
+    assert float(model.term("containment").c) == 100.0 and model.term("containment").margin == 0.05
+    summary = cli.run(cfg)
+    assert (tmp_path / "summary.json").is_file()
+    assert "tube" in summary["energies"] and "containment" in summary["energies"]

@@ -2,8 +2,8 @@
 # A user-written energy term placed by Hydra: the confining tube of
 # experiments/custom_term/confining_tube.py around a radially pinched
 # bundle, plus the built-in sheath containment taken from the conf/terms
-# catalogue. The module must be importable, e.g.
-#   PYTHONPATH=experiments/custom_term python -m torchbundle experiment=custom_term
+# catalogue. Run from the repository root (which makes experiments.custom_term
+# importable):  python -m torchbundle experiment=custom_term
 defaults:
   # conf/terms/containment.yaml, placed under params so that terms can list it.
   - /terms@params.term_library.containment: containment
@@ -20,7 +20,7 @@ loads:
   nx: 0.0
   np: 0.2
 terms:
-  - _target_: confining_tube.ConfiningTube
+  - _target_: experiments.custom_term.confining_tube.ConfiningTube
     c: 100.0
     clearance: 0.02
   - ${params.term_library.containment}
