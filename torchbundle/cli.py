@@ -454,6 +454,11 @@ def run(cfg, outdir=None) -> dict:
         log.info("job %s done in %.1f s; summary %s", job, record["wall_time"], summary)
         return record
 
+    render_cfg = cfg.get("render")
+    if render_cfg is not None and render_cfg.enabled:
+        from .render import offscreen_backend
+
+        offscreen_backend()  # fail before the solve, not after it, when no off-screen OpenGL is installed
     model = build_model(cfg)
     result = solve_scene(cfg, model)
     paths = write_outputs(out, cfg, model, result)

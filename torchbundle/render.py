@@ -214,6 +214,30 @@ def _default_tube_radius(lattice) -> float:
     return 0.02 * lattice.length
 
 
+def _frame(pl, meshes, w: int, h: int, content) -> None:
+    """Fit the meshes into the top-left ``content = (fw, fh)`` fraction of a
+    parallel view (the colour bar takes the rest), with a small margin."""
+    cam = pl.camera
+    pts = np.concatenate([np.asarray(m.points) for m in meshes]) if meshes else np.zeros((1, 3))
+    d = np.asarray(cam.direction, dtype=float)
+    up = np.asarray(cam.up, dtype=float)
+    up = up - d * (up @ d)
+    up /= np.linalg.norm(up)
+    right = np.cross(d, up)
+    centre = 0.5 * (pts.min(0) + pts.max(0))
+    u, v = (pts - centre) @ right, (pts - centre) @ up
+    half_w, half_h = max(np.abs(u).max(), 1e-9), max(np.abs(v).max(), 1e-9)
+    fw, fh = content
+    scale = 1.08 * max(half_h / fh, half_w / (fw * w / h))  # parallel_scale is half the view's height
+    # Move the view so the bundle sits in the middle of the content area.
+    focal = centre + right * (1 - fw) * scale * (w / h) - up * (1 - fh) * scale
+    dist = max(np.ptp(pts @ d), 1.0) * 4 + 1.0
+    cam.focal_point = focal.tolist()
+    cam.position = (focal - d * dist).tolist()
+    cam.parallel_scale = scale
+    pl.reset_camera_clipping_range()
+
+
 def render_views(model, q: torch.Tensor, outdir, *, field: str = "curvature", hide_stiff_in_end_view: bool = True,
                  cmap: str = "viridis", stiff_opacity: float = 0.35, tube_radius: float | None = None,
                  side_size=(1600, 500), end_size=(700, 700), prefix: str = "") -> dict[str, Path]:
@@ -248,26 +272,40 @@ def render_views(model, q: torch.Tensor, outdir, *, field: str = "curvature", hi
     vmin, vmax = float(values[inner].min()), float(values[inner].max())
     if vmax <= vmin:
         vmax = vmin + 1e-12
-    inner_tubes = inner_lines.tube(radius=radius, n_sides=12) if inner_lines is not None else None
-    stiff_tubes = stiff_lines.tube(radius=radius, n_sides=12) if stiff_lines is not None else None
+    def tubes(lines, capping):
+        return lines.tube(radius=radius, n_sides=12, capping=capping) if lines is not None else None
 
     def shoot(path: Path, size, view: str, show_stiff: bool) -> Path:
-        pl = pv.Plotter(off_screen=True, window_size=[int(size[0]), int(size[1])])
+        w, h = int(size[0]), int(size[1])
+        # The end view looks down the axis: open tubes show each filament's
+        # whole projected path instead of its near end cap.
+        capping = view == "side"
+        pl = pv.Plotter(off_screen=True, window_size=[w, h])
         try:
             pl.set_background("white")
+            if view == "side":  # a wide picture: the colour bar on the right
+                bar = dict(vertical=True, position_x=0.88, position_y=0.1, width=0.05, height=0.8)
+                content = (0.84, 1.0)
+            else:  # a square one: the colour bar along the bottom
+                bar = dict(vertical=False, position_x=0.2, position_y=0.02, width=0.6, height=0.1)
+                content = (1.0, 0.8)
+            bar.update(title=field, color="black", n_labels=3, fmt="%.3g", title_font_size=14, label_font_size=12)
+            meshes = []
+            inner_tubes = tubes(inner_lines, capping)
             if inner_tubes is not None:
                 pl.add_mesh(inner_tubes, scalars=field, cmap=cmap, clim=(vmin, vmax), smooth_shading=True,
-                            scalar_bar_args=dict(title=field, color="black", vertical=view == "end",
-                                                 n_labels=3, fmt="%.3g"))
-            if show_stiff and stiff_tubes is not None:
+                            scalar_bar_args=bar)
+                meshes.append(inner_tubes)
+            stiff_tubes = tubes(stiff_lines, capping) if show_stiff else None
+            if stiff_tubes is not None:
                 pl.add_mesh(stiff_tubes, color="grey", opacity=float(stiff_opacity), smooth_shading=True)
+                meshes.append(stiff_tubes)
             pl.enable_parallel_projection()
             if view == "side":
                 pl.view_xz()
             else:
                 pl.view_yz()
-            pl.reset_camera()
-            pl.camera.zoom(1.05 if view == "side" else 0.9)
+            _frame(pl, meshes, w, h, content)
             with atomic_path(path) as tmp:
                 pl.screenshot(str(tmp))
         finally:

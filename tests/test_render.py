@@ -1,0 +1,195 @@
+"""Renders, the ParaView file and the off-screen detection (torchbundle/render.py)."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import torchbundle as tb
+from torchbundle import render
+
+pv = pytest.importorskip("pyvista")
+
+
+@pytest.fixture(scope="module")
+def bent():
+    """An axisymmetric 2x6 bundle whose filaments bend in a planar arc of
+    turning angle ψ = 0.1 per joint (θ_k = k ψ)."""
+    lat = tb.AxisymmetricLattice(2, 6, 10, 5.0)
+    model = tb.Model(lat, [tb.Bending(1.0, 10.0)])
+    psi = 0.1
+    q = torch.zeros(model.state_shape, dtype=torch.float64)
+    q[0] = psi * torch.arange(lat.n, dtype=torch.float64)
+    return model, q, psi
+
+
+def test_curvature_of_a_circular_arc(bent):
+    model, q, psi = bent
+    f = render.point_fields(model, q)
+    r = model.lattice.r
+    kappa = f["curvature"]
+    assert kappa.shape == (model.lattice.num_filaments, model.lattice.n + 1)
+    # κ = (2/r) tan(ψ/2) at every joint: the discrete circle's curvature, → ψ/r.
+    np.testing.assert_allclose(kappa[:, 1:-1], 2 / r * math.tan(psi / 2), rtol=1e-12)
+    assert (kappa[:, [0, -1]] == 0).all()
+    # The bending energy is Σ (2B/r) tan²(ψ/2) = Σ (B r / 2) κ², MODEL.md §3.
+    e = model.energy(q)
+    b = torch.where(model.lattice.stiff, 10.0, 1.0).numpy()
+    np.testing.assert_allclose(float(e), (b[:, None] * r / 2 * kappa[:, 1:-1] ** 2).sum(), rtol=1e-12)
+
+
+def test_displacement_fields(bent):
+    model, q, _ = bent
+    zero = render.point_fields(model, torch.zeros_like(q))
+    for k in ("curvature", "displacement", "radial_displacement"):
+        assert np.abs(zero[k]).max() < 1e-15, k
+    np.testing.assert_allclose(zero["x"][0], np.linspace(0, model.lattice.length, model.lattice.n + 1),
+                               atol=1e-12)
+    f = render.point_fields(model, q)
+    x = model.positions(q)
+    ref = model.lattice.reference_positions()
+    np.testing.assert_allclose(f["displacement"], torch.linalg.vector_norm(x - ref, dim=-1).numpy(), rtol=1e-12)
+    assert f["displacement"][:, 0].max() == 0 and f["displacement"][:, -1].min() > 0
+    with pytest.raises(ValueError, match=r"q must be one state \(2, F, n\)"):
+        render.point_fields(model, q[None])
+
+
+def test_vtm_round_trip(bent, tmp_path):
+    model, q, _ = bent
+    path = render.write_vtm(tmp_path / "bundle.vtm", model, q)
+    mb = pv.read(path)
+    F = model.lattice.num_filaments
+    assert isinstance(mb, pv.MultiBlock) and mb.n_blocks == F
+    x = model.positions(q).numpy()
+    fields = render.point_fields(model, q)
+    for f in (0, F - 1):
+        block = mb[f"filament_{f}"]
+        np.testing.assert_allclose(block.points, x[f], rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(block.point_data["curvature"], fields["curvature"][f], rtol=1e-6)
+        assert block.n_lines == 1 and int(block.field_data["stiff"][0]) == int(model.lattice.stiff[f])
+    # Rewriting replaces the pieces and leaves no temporary folder behind.
+    render.write_vtm(tmp_path / "bundle.vtm", model, q)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle", "bundle.vtm"]
+    with pytest.raises(ValueError, match="must end in .vtm"):
+        render.write_vtm(tmp_path / "bundle.vtk", model, q)
+
+
+def _pixels(path):
+    from PIL import Image
+
+    return np.asarray(Image.open(path).convert("RGB")).astype(int)
+
+
+def _content(img):
+    h, w = img.shape[:2]
+    # the colour bar: on the right of the (wide) side view, at the bottom of the end view
+    return img[:, : int(0.84 * w)] if w > h else img[: int(0.8 * h)]
+
+
+def _grey(img):
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    spread = np.maximum(np.maximum(r, g), b) - np.minimum(np.minimum(r, g), b)
+    return (spread < 8) & (r < 245) & (r > 60)
+
+
+def test_render_shows_the_bundle(bent, tmp_path):
+    model, q, _ = bent
+    paths = render.render_views(model, q, tmp_path, side_size=(480, 160), end_size=(240, 240),
+                                hide_stiff_in_end_view=True)
+    side, end = _pixels(paths["side_png"]), _pixels(paths["end_png"])
+    assert side.shape == (160, 480, 3) and end.shape == (240, 240, 3)
+    bg = np.array([255, 255, 255])
+    for img in (side, end):
+        c = _content(img)
+        drawn = np.abs(c - bg).sum(-1) > 30
+        assert 0.03 < drawn.mean() < 0.9  # the bundle is there, and it is not all of the picture
+        colourful = (c.max(-1) - c.min(-1)) > 40  # viridis colours of the interior filaments
+        assert colourful.mean() > 0.01
+        assert c[drawn].std() > 10  # shading and the colour map, not a flat fill
+    # The stiff sheath is grey in the side view and left out of the end view.
+    assert _grey(_content(side)).mean() > 0.01
+    all_end = _pixels(render.render_views(model, q, tmp_path, end_size=(240, 240), side_size=(64, 32),
+                                          hide_stiff_in_end_view=False, prefix="all_")["end_png"])
+    assert _grey(_content(all_end)).mean() > _grey(_content(end)).mean() + 0.01
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["all_end.png", "all_side.png", "end.png", "side.png"]
+
+
+def test_render_rejects_bad_options(bent, tmp_path):
+    model, q, _ = bent
+    with pytest.raises(ValueError, match="render.field must be one of"):
+        render.render_views(model, q, tmp_path, field="stress")
+    with pytest.raises(ValueError, match="render.stiff_opacity"):
+        render.render_views(model, q, tmp_path, stiff_opacity=2)
+    with pytest.raises(ValueError, match="render.side_size"):
+        render.render_views(model, q, tmp_path, side_size=(10,))
+
+
+@pytest.fixture
+def no_gl(monkeypatch):
+    """Simulate a bare machine: no EGL, OSMesa, GL or display."""
+    monkeypatch.setattr(render, "find_library", lambda name: None)
+    monkeypatch.setattr(render, "_mesa_drivers", lambda: [])
+    monkeypatch.setattr(render.glob, "glob", lambda pattern: [])
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("VTK_DEFAULT_OPENGL_WINDOW", raising=False)
+
+
+def test_missing_libraries_say_what_to_install(no_gl, bent, tmp_path):
+    with pytest.raises(render.OffscreenUnavailable, match="apt-get install libegl1 libgl1-mesa-dri") as e:
+        render.offscreen_backend()
+    assert "libosmesa6" in str(e.value) and "VTK_DEFAULT_OPENGL_WINDOW=vtkOSOpenGLRenderWindow" in str(e.value)
+    assert "render=off" in str(e.value)
+    model, q, _ = bent
+    # No plotter is ever created (that would segfault on such a machine).
+    with pytest.raises(render.OffscreenUnavailable):
+        render.render_views(model, q, tmp_path)
+    assert not list(tmp_path.iterdir())
+
+
+def test_missing_libraries_fail_a_run_before_the_solve(no_gl, tmp_path, monkeypatch):
+    from test_cli import TINY, make_cfg
+
+    from torchbundle import cli
+
+    called = []
+    monkeypatch.setattr(cli, "solve_scene", lambda *a, **k: called.append(1))
+    with pytest.raises(render.OffscreenUnavailable, match="libegl1"):
+        cli.run(make_cfg(*TINY, "render=on"), outdir=tmp_path)
+    assert not called and not (tmp_path / "summary.json").exists()
+
+
+def test_render_off_needs_no_gl(no_gl, tmp_path):
+    from test_cli import TINY, make_cfg
+
+    from torchbundle import cli
+
+    s = cli.run(make_cfg(*TINY, "render=off"), outdir=tmp_path)
+    assert s["files"] == {"result": "result.npz", "vtm": "bundle.vtm"}
+    assert not list(tmp_path.glob("*.png"))
+
+
+def test_backend_choice(monkeypatch):
+    libs = {"OSMesa": "libOSMesa.so.8"}
+    monkeypatch.setattr(render, "find_library", lambda name: libs.get(name))
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("VTK_DEFAULT_OPENGL_WINDOW", raising=False)
+    assert render.offscreen_backend() == "osmesa"
+    import os
+
+    assert os.environ["VTK_DEFAULT_OPENGL_WINDOW"] == "vtkOSOpenGLRenderWindow"
+    libs.clear()
+    with pytest.raises(render.OffscreenUnavailable, match="VTK_DEFAULT_OPENGL_WINDOW=vtkOSOpenGLRenderWindow but "
+                                                          "libOSMesa was not found"):
+        render.offscreen_backend()
+    monkeypatch.setenv("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    with pytest.raises(render.OffscreenUnavailable, match="libEGL or its Mesa/NVIDIA driver was not found"):
+        render.offscreen_backend()
+    monkeypatch.delenv("VTK_DEFAULT_OPENGL_WINDOW")
+    libs.update({"EGL": "libEGL.so.1", "EGL_nvidia": "libEGL_nvidia.so.0"})
+    assert render.offscreen_backend() == "egl"
+    assert os.environ["VTK_DEFAULT_OPENGL_WINDOW"] == "vtkEGLRenderWindow"
+    libs.clear()
+    libs.update({"GL": "libGL.so.1", "X11": "libX11.so.6"})
+    monkeypatch.delenv("VTK_DEFAULT_OPENGL_WINDOW")
+    monkeypatch.setenv("DISPLAY", ":0")
+    assert render.offscreen_backend() == "x"
