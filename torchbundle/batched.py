@@ -1,15 +1,27 @@
 """A batched L-BFGS: S independent scenes solved together, one evaluation of
-the model per step for all of them.
+the model per step for all the scenes still running.
 
 Each scene has its own L-BFGS history, step length (Armijo backtracking with
 quadratic interpolation) and convergence test; a converged or stalled scene
 stops moving while the others go on. The scenes are never coupled: this is
 not a minimisation of the summed energy with one shared line search.
+
+Two things keep the cost per step proportional to the work left:
+
+* Only the scenes still searching are evaluated: a trial step (and each
+  backtrack) evaluates the model on the sub-batch of pending scenes, with the
+  per-scene (S,) coefficients sliced to match (:func:`scenes`). A compiled
+  model (:func:`torchbundle.compile`) is evaluated on the whole batch instead,
+  since every new sub-batch size would be a new compile.
+* The curvature pairs of all scenes share one ring position, so the two-loop
+  recursion reads each stored pair as a view instead of gathering a copy per
+  scene; a scene that stores nothing in a step gets an empty pair
+  (``rho = 0``), which the recursion passes through unchanged.
 """
 from __future__ import annotations
 
-import math
 import time
+from contextlib import contextmanager
 
 import torch
 
@@ -20,47 +32,94 @@ STATUS = {0: "running", 1: "converged", 2: "stalled (no decrease; gradient RMS a
           6: "stopped: trial steps beyond the best state gave a non-finite energy or gradient (best finite state kept)"}
 
 
-def _two_loop(g, Sh, Yh, rho, ptr, cnt, gamma0):
-    """L-BFGS direction ``-H g`` per scene from ring buffers (m, S, N)."""
-    m, S = Sh.shape[0], g.shape[0]
-    ar = torch.arange(S, device=g.device)
-    qv = g.clone()
+@contextmanager
+def scenes(model, index: torch.Tensor, batch: int):
+    """Within the block, ``model`` is the sub-batch ``index`` of a batch of
+    ``batch`` scenes: every per-scene coefficient (shape (batch,)) is replaced
+    by its entries ``index``. Restored on exit, even on error."""
     saved = []
+    try:
+        for t in model.terms:
+            for c in t.coefficient_names:
+                v = getattr(t, c)
+                if v.ndim == 1 and v.shape[0] == batch:
+                    saved.append((t, c, v))
+                    setattr(t, c, v.index_select(0, index))
+        yield model
+    finally:
+        for t, c, v in reversed(saved):
+            setattr(t, c, v)
+
+
+def _sliceable(model) -> bool:
+    """True when every term keeps its per-scene data in registered coefficients
+    (the library's own terms do), so :func:`scenes` can slice the model. A
+    custom term might hold per-scene values elsewhere: such a model is always
+    evaluated on the whole batch."""
+    from . import boundary, energy
+
+    builtin = {getattr(mod, name) for mod in (energy, boundary) for name in getattr(mod, "__all__", dir(mod))
+               if isinstance(getattr(mod, name, None), type)}
+    return all(type(t) in builtin for t in model.terms)
+
+
+def _two_loop(g, Sh, Yh, rho, ptr: int, gamma):
+    """L-BFGS direction ``-H g`` per scene, (S, N), from ring buffers Sh, Yh
+    (m, S, N) and rho (m, S) whose newest pair is at slot ``ptr - 1``; empty
+    pairs have ``rho = 0``. ``gamma`` (S,) scales the initial inverse Hessian."""
+    m = Sh.shape[0]
+    qv = g.clone()
+    alphas = []
     for j in range(m):
-        idx = (ptr - 1 - j) % m
-        valid = (j < cnt).to(g.dtype)
-        s_j, y_j, r_j = Sh[idx, ar], Yh[idx, ar], rho[idx, ar] * valid
-        a = r_j * (s_j * qv).sum(1)
-        qv = qv - a[:, None] * y_j
-        saved.append((a, s_j, y_j, r_j))
-    newest = (ptr - 1) % m
-    s_n, y_n = Sh[newest, ar], Yh[newest, ar]
-    yy = (y_n * y_n).sum(1)
-    gamma = torch.where((cnt > 0) & (yy > 0), (s_n * y_n).sum(1) / torch.where(yy > 0, yy, torch.ones_like(yy)),
-                        gamma0)
-    r = gamma[:, None] * qv
-    for a, s_j, y_j, r_j in reversed(saved):
-        b = r_j * (y_j * r).sum(1)
-        r = r + s_j * (a - b)[:, None]
-    return -r
+        slot = (ptr - 1 - j) % m
+        a = rho[slot] * (Sh[slot] * qv).sum(1)
+        qv.addcmul_(a[:, None], Yh[slot], value=-1.0)
+        alphas.append(a)
+    r = qv.mul_(gamma[:, None])
+    for j in reversed(range(m)):
+        slot = (ptr - 1 - j) % m
+        b = rho[slot] * (Yh[slot] * r).sum(1)
+        r.addcmul_((alphas[j] - b)[:, None], Sh[slot])
+    return r.neg_()
 
 
 def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, history_size=10, callback=None,
-                  on_nonfinite="raise", c1=1e-4, max_backtracks=40,
-                  patience=30) -> Result:
-    """Minimise each scene of ``q0`` (S, 2, F, n) independently. See :func:`torchbundle.minimize`."""
+                  on_nonfinite="raise", c1=1e-4, max_backtracks=40, patience=30, subset=None) -> Result:
+    """Minimise each scene of ``q0`` (S, 2, F, n) independently. See :func:`torchbundle.minimize`.
+
+    ``subset``: evaluate only the scenes still searching (default: yes, unless
+    the model is compiled). Results are the same either way, to rounding.
+    """
+    from .compiling import is_compiled
+
     t0 = time.perf_counter()
     shape = q0.shape
     S = shape[0]
     N = q0[0].numel()
     dev, dt = q0.device, q0.dtype
+    if subset is None:
+        subset = not is_compiled(model) and _sliceable(model)
 
-    def fg(xf):
+    def fg_all(xf):
         e, g = model.energy_and_grad(xf.reshape(shape))
         return e.reshape(S), g.reshape(S, N)
 
+    def fg(idx, xt, x_rest):
+        """Energy (P,) and gradient (P, N) of scenes ``idx`` at ``xt`` (P, N)."""
+        P = idx.shape[0]
+        if P == S:
+            return fg_all(xt)
+        if subset:
+            with scenes(model, idx, S):
+                e, g = model.energy_and_grad(xt.reshape((P,) + tuple(shape[1:])))
+            return e.reshape(P), g.reshape(P, N)
+        full = x_rest.clone()
+        full[idx] = xt
+        e, g = fg_all(full)
+        return e[idx], g[idx]
+
     x = q0.detach().clone().reshape(S, N)
-    f, g = fg(x)
+    f, g = fg_all(x)
     evals = 1
     finite = torch.isfinite(f) & torch.isfinite(g).all(1)
     status = torch.zeros(S, dtype=torch.long, device=dev)
@@ -71,13 +130,13 @@ def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, hist
     Sh = torch.zeros(m, S, N, dtype=dt, device=dev)
     Yh = torch.zeros_like(Sh)
     rho = torch.zeros(m, S, dtype=dt, device=dev)
-    ptr = torch.zeros(S, dtype=torch.long, device=dev)
-    cnt = torch.zeros(S, dtype=torch.long, device=dev)
+    ptr = 0  # shared ring position of the next pair
+    cnt = torch.zeros(S, dtype=torch.long, device=dev)  # pairs stored since the last reset
+    gamma = torch.ones(S, dtype=dt, device=dev)  # s·y / y·y of each scene's newest pair
     iters = torch.zeros(S, dtype=torch.long, device=dev)
     flat = torch.zeros(S, dtype=torch.long, device=dev)
     blocked = torch.zeros(S, dtype=torch.long, device=dev)  # non-finite trials since the last real decrease
-    ar = torch.arange(S, device=dev)
-    history = [[float(v)] for v in f]
+    history = [[v] for v in f.tolist()]
     tiny = torch.finfo(dt).tiny
     it = 0
     while it < max_iter:
@@ -88,51 +147,59 @@ def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, hist
             status[active] = 5
             break
         it += 1
-        gmax = g.abs().amax(1).clamp_min(tiny)
-        gamma0 = torch.clamp(0.1 / gmax, max=1.0)
-        d = _two_loop(g, Sh, Yh, rho, ptr, cnt, gamma0)
+        # No curvature pair yet: a steepest-descent step of at most 0.1 rad.
+        gamma0 = torch.clamp(0.1 / g.abs().amax(1).clamp_min(tiny), max=1.0)
+        d = _two_loop(g, Sh, Yh, rho, ptr, torch.where(cnt > 0, gamma, gamma0))
         gd = (g * d).sum(1)
         bad = active & ~(gd < 0)
         if bool(bad.any()):  # not a descent direction: restart from steepest descent
             cnt[bad] = 0
+            rho[:, bad] = 0
             d[bad] = -gamma0[bad, None] * g[bad]
             gd = (g * d).sum(1)
-        d = torch.where(active[:, None], d, torch.zeros_like(d))
         alpha = torch.ones(S, dtype=dt, device=dev)
         pending = active.clone()
         x_new, f_new, g_new = x.clone(), f.clone(), g.clone()
         for _ in range(max_backtracks):
-            xt = torch.where(pending[:, None], x + alpha[:, None] * d, x_new)
-            ft, gt = fg(xt)
+            pidx = torch.nonzero(pending).flatten()
+            a_p = alpha[pidx]
+            xt = x[pidx] + a_p[:, None] * d[pidx]
+            ft, gt = fg(pidx, xt, x_new)
             evals += 1
             fin = torch.isfinite(ft) & torch.isfinite(gt).all(1)
-            blocked += (pending & ~fin).long()
-            ok = pending & fin & (ft <= f + c1 * alpha * gd)
-            x_new[ok], f_new[ok], g_new[ok] = xt[ok], ft[ok], gt[ok]
-            pending = pending & ~ok
-            if not bool(pending.any()):
+            blocked[pidx] += (~fin).long()
+            f_p, gd_p = f[pidx], gd[pidx]
+            ok = fin & (ft <= f_p + c1 * a_p * gd_p)
+            acc = pidx[ok]
+            x_new[acc], f_new[acc], g_new[acc] = xt[ok], ft[ok], gt[ok]
+            pending[acc] = False
+            if bool(ok.all()):
                 break
             # Quadratic interpolation of the backtrack, kept in [0.1, 0.5] of the step.
-            denom = 2 * (ft - f - gd * alpha)
-            interp = -gd * alpha ** 2 / torch.where(denom > 0, denom, torch.ones_like(denom))
-            interp = torch.where(fin & (denom > 0), interp, 0.1 * alpha)
-            alpha = torch.where(pending, torch.clamp(interp, 0.1 * alpha, 0.5 * alpha), alpha)
+            rej = ~ok
+            a_r, ft_r, fin_r, gd_r = a_p[rej], ft[rej], fin[rej], gd_p[rej]
+            denom = 2 * (ft_r - f_p[rej] - gd_r * a_r)
+            interp = -gd_r * a_r ** 2 / torch.where(denom > 0, denom, torch.ones_like(denom))
+            interp = torch.where(fin_r & (denom > 0), interp, 0.1 * a_r)
+            alpha[pidx[rej]] = torch.minimum(torch.maximum(interp, 0.1 * a_r), 0.5 * a_r)
         moved = active & ~pending
         failed = active & pending
         # A failed line search resets the memory once; a failed steepest step ends the scene.
         status[failed & (cnt == 0)] = 2
         cnt[failed] = 0
+        rho[:, failed] = 0
         s = x_new - x
         y = g_new - g
         sy = (s * y).sum(1)
-        store = moved & (sy > 1e-12 * torch.sqrt((s * s).sum(1) * (y * y).sum(1)))
+        yy = (y * y).sum(1)
+        store = moved & (sy > 1e-12 * torch.sqrt((s * s).sum(1) * yy))
         if bool(store.any()):
-            idx = ptr[store]
-            Sh[idx, ar[store]] = s[store]
-            Yh[idx, ar[store]] = y[store]
-            rho[idx, ar[store]] = 1.0 / sy[store]
-            ptr[store] = (ptr[store] + 1) % m
-            cnt[store] = torch.clamp(cnt[store] + 1, max=m)
+            Sh[ptr] = s
+            Yh[ptr] = y
+            rho[ptr] = torch.where(store, 1.0 / torch.where(store, sy, torch.ones_like(sy)), torch.zeros_like(sy))
+            ptr = (ptr + 1) % m
+            cnt = torch.where(store, torch.clamp(cnt + 1, max=m), cnt)
+            gamma = torch.where(store, sy / torch.where(store, yy, torch.ones_like(yy)), gamma)
         # At the floor of the arithmetic the steps stop lowering the energy:
         # a scene with no real decrease for `patience` steps has stalled.
         progress = f - f_new > 1e-14 * f.abs().clamp_min(1.0)
@@ -140,12 +207,13 @@ def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, hist
         blocked = torch.where(moved & progress, torch.zeros_like(blocked), blocked)
         status[(status == 0) & (flat >= patience)] = 2
         x, f, g = x_new, f_new, g_new
-        iters[moved] += 1
+        iters += moved.long()
         rms = torch.sqrt((g * g).mean(1))
         status[moved & (rms <= gtol)] = 1
         status[(status == 0) & (iters >= max_iter)] = 3
+        f_list = f.tolist()
         for sidx in torch.nonzero(moved).flatten().tolist():
-            history[sidx].append(float(f[sidx]))
+            history[sidx].append(f_list[sidx])
         if callback is not None:
             callback(IterationInfo(it, f.detach().clone(), rms.detach().clone(), time.perf_counter() - t0, evals))
     status[status == 0] = 3

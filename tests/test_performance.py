@@ -1,0 +1,184 @@
+"""The fast paths equal the reference paths: row-gather springs and tetrahedra
+against the flat per-node layouts, the batched solver (sub-batch evaluation,
+shared ring) against sequential solves, and a compiled model against eager."""
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+import torchbundle as tb
+from torchbundle.batched import _two_loop, batched_lbfgs, scenes
+from torchbundle.energy.non_overlap import corner_volumes, signed_volumes, tetrahedron_layout
+from torchbundle.energy.springs import spring_strain_sq
+
+
+def lattices():
+    rng = np.random.default_rng(0)
+    return [tb.CartesianLattice(3, 4, 5, 2.0, width=1.0, height=0.8), tb.AxisymmetricLattice(2, 5, 4, 2.0),
+            tb.TriangulatedLattice(rng.uniform(-1, 1, (8, 2)), 3, 1.5), tb.HexagonalLattice(1, 4, 3.0)]
+
+
+def every_term(lat):
+    terms = [tb.Bending(0.3, 2.0), tb.Springs(0.7, k_diag=0.4), tb.NonOverlap(0.05, 1.3), tb.AxialLoad(0.6),
+             tb.RotationLoad(0.2)]
+    terms.append(tb.PinchLoad(0.4, 0.25) if lat.kind == "cartesian" else tb.RadialPinchLoad(0.35))
+    return terms, [tb.Pinned(3.0, twist=0.3), tb.Clamped(2.0), tb.ClampedJoint()]
+
+
+def random_state(shape, seed, scale=0.3, dtype=torch.float64):
+    g = torch.Generator().manual_seed(seed)
+    return ((torch.rand(shape, generator=g, dtype=torch.float64) * 2 - 1) * scale).to(dtype)
+
+
+@pytest.mark.parametrize("lat", lattices(), ids=lambda l: l.kind + str(l.num_filaments))
+def test_row_gather_volumes_equal_flat_layout(lat):
+    model = tb.Model(lat, [tb.NonOverlap(0.05, 1.3)])
+    q = random_state((2,) + model.state_shape, 1)  # a batch of two states
+    geom = model.geometry(q)
+    fast = corner_volumes(geom.x_before, geom.x_after, lat.cells).flatten(-3)
+    flat = signed_volumes(geom.x.flatten(-3, -2), tetrahedron_layout(lat.cells, lat.n))
+    assert fast.shape == flat.shape == (2, lat.cells.shape[0] * lat.n * (4 if lat.cell_size == 4 else 3))
+    torch.testing.assert_close(fast, flat, rtol=1e-13, atol=1e-15)
+
+
+@pytest.mark.parametrize("lat", lattices(), ids=lambda l: l.kind + str(l.num_filaments))
+def test_row_gather_springs_equal_flat_layout(lat):
+    term = tb.Springs(0.7, k_diag=0.4)
+    model = tb.Model(lat, [term])
+    q = random_state((3,) + model.state_shape, 2)
+    x = model.positions(q).flatten(-3, -2)
+    flat = 0.5 * (0.7 * spring_strain_sq(x, term.straight, term.d0_straight).sum(-1)
+                  + 0.4 * spring_strain_sq(x, term.diagonal, term.d0_diagonal).sum(-1))
+    torch.testing.assert_close(model.energies(q)["springs"], flat, rtol=1e-13, atol=1e-15)
+
+
+def test_batched_energy_equals_scene_by_scene():
+    """Batch dimensions through the fast paths: each scene as if alone."""
+    lat = tb.AxisymmetricLattice(2, 4, 5, 3.0)
+    terms, bcs = every_term(lat)
+    model = tb.Model(lat, terms, boundary=bcs)
+    q = random_state((4,) + model.state_shape, 3)
+    e, g = model.energy_and_grad(q)
+    for s in range(4):
+        es, gs = model.energy_and_grad(q[s])
+        torch.testing.assert_close(e[s], es, rtol=1e-14, atol=0)
+        torch.testing.assert_close(g[s], gs, rtol=1e-13, atol=1e-14)
+
+
+def small_batch(S=3):
+    lat = tb.AxisymmetricLattice(2, 4, 8, 6.0)
+    loads = torch.linspace(0.1, 0.3, S, dtype=torch.float64)
+    model = tb.Model(lat, [tb.Bending(1.0, 10.0), tb.Springs(0.01), tb.NonOverlap(1e-3, 1.0), tb.AxialLoad(loads),
+                           tb.RadialPinchLoad(0.05)], boundary=[tb.Clamped(100.0), tb.Pinned(100.0)])
+    return model, model.initial_state(list(range(S)))
+
+
+def test_batched_and_sequential_solves_reach_the_same_minima():
+    model, q0 = small_batch(2)
+    res = tb.minimize(model, q0, method="batched", gtol=1e-6)
+    assert bool(res.converged.all()), res.message
+    for s in range(q0.shape[0]):
+        one = tb.minimize(model.select(s), q0[s], method="lbfgs", gtol=1e-6)
+        assert bool(one.converged)
+        assert float(res.energy[s]) == pytest.approx(float(one.energy), rel=1e-9, abs=1e-12)
+        dx = (model.positions(res.q[s]) - model.select(s).positions(one.q)).abs().max()
+        assert float(dx) < 1e-4
+
+
+def test_subbatch_evaluation_gives_the_same_solve():
+    """Evaluating only the pending scenes changes nothing but the cost."""
+    model, q0 = small_batch()
+    a = batched_lbfgs(model, q0, gtol=1e-7, subset=True)
+    b = batched_lbfgs(model, q0, gtol=1e-7, subset=False)
+    assert a.iterations.tolist() == b.iterations.tolist()
+    torch.testing.assert_close(a.q, b.q, rtol=0, atol=1e-9)
+    assert a.evaluations == b.evaluations
+
+
+def test_scenes_slices_and_restores_coefficients():
+    model, _ = small_batch(4)
+    axial = model.term("axial")
+    before = axial.force.clone()
+    with scenes(model, torch.tensor([3, 1]), 4):
+        torch.testing.assert_close(axial.force, before[[3, 1]])
+        assert model.term("radial_pinch").force.ndim == 0  # scalars untouched
+    torch.testing.assert_close(axial.force, before)
+    with pytest.raises(RuntimeError, match="boom"):
+        with scenes(model, torch.tensor([0]), 4):
+            raise RuntimeError("boom")
+    torch.testing.assert_close(axial.force, before)
+
+
+def test_two_loop_without_pairs_is_scaled_steepest_descent():
+    g = torch.randn(3, 7, dtype=torch.float64)
+    Sh = torch.randn(4, 3, 7, dtype=torch.float64)  # stale pairs, all marked empty
+    d = _two_loop(g, Sh, torch.randn_like(Sh), torch.zeros(4, 3, dtype=torch.float64), 2,
+                  torch.tensor([1.0, 0.5, 2.0], dtype=torch.float64))
+    torch.testing.assert_close(d, -torch.tensor([1.0, 0.5, 2.0], dtype=torch.float64)[:, None] * g)
+
+
+def test_two_loop_matches_dense_bfgs_inverse():
+    """With every pair valid, the recursion is the BFGS inverse-Hessian update."""
+    torch.manual_seed(0)
+    N, m = 5, 3
+    A = torch.randn(N, N, dtype=torch.float64)
+    A = A @ A.T + N * torch.eye(N, dtype=torch.float64)
+    s_list = [torch.randn(N, dtype=torch.float64) for _ in range(m)]
+    y_list = [A @ s for s in s_list]
+    gamma = float(s_list[-1] @ y_list[-1] / (y_list[-1] @ y_list[-1]))
+    H = gamma * torch.eye(N, dtype=torch.float64)
+    for s, y in zip(s_list, y_list):
+        r = 1 / (s @ y)
+        V = torch.eye(N, dtype=torch.float64) - r * torch.outer(y, s)
+        H = V.T @ H @ V + r * torch.outer(s, s)
+    g = torch.randn(N, dtype=torch.float64)
+    Sh = torch.stack(s_list)[:, None]
+    Yh = torch.stack(y_list)[:, None]
+    rho = torch.stack([1 / (s @ y) for s, y in zip(s_list, y_list)])[:, None]
+    d = _two_loop(g[None], Sh, Yh, rho, 0, torch.tensor([gamma], dtype=torch.float64))  # ptr 0: newest at m-1
+    torch.testing.assert_close(d[0], -H @ g, rtol=1e-12, atol=1e-12)
+
+
+def test_compile_rejects_bad_input():
+    with pytest.raises(TypeError, match="model must be a torchbundle Model"):
+        tb.compile(torch.nn.Linear(2, 2))
+    model, _ = small_batch()
+    with pytest.raises(TypeError, match="dynamic"):
+        tb.compile(model, dynamic="yes")
+    with pytest.raises(TypeError, match="fullgraph"):
+        tb.compile(model, fullgraph=1)
+    with pytest.raises(TypeError, match="model must be a torchbundle Model"):
+        tb.uncompile("model")
+
+
+def test_compile_and_uncompile_are_flags_on_the_model():
+    model, _ = small_batch()
+    assert tb.compile(model) is model and tb.is_compiled(model)
+    assert tb.is_compiled(copy.deepcopy(model))
+    assert tb.uncompile(model) is model and not tb.is_compiled(model)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["cartesian", "axisymmetric"])
+def test_compiled_energies_and_gradients_equal_eager(kind):
+    lat = lattices()[0 if kind == "cartesian" else 1]
+    terms, bcs = every_term(lat)
+    eager = tb.Model(lat, terms, boundary=bcs)
+    compiled = tb.compile(copy.deepcopy(eager))
+    for seed in range(2):
+        q = random_state(eager.state_shape, seed)
+        e0, g0 = eager.energy_and_grad(q)
+        e1, g1 = compiled.energy_and_grad(q)
+        assert abs(float(e1 - e0)) <= 1e-12 * abs(float(e0))
+        assert float((g1 - g0).abs().max()) <= 1e-12 * float(g0.abs().max())
+    # a copy (Model.select, batched scenes) compiles its own graph, for its own buffers
+    twin = copy.deepcopy(compiled)
+    twin.term("axial").force.fill_(0.1)
+    e2, _ = twin.energy_and_grad(q)
+    eager.term("axial").force.fill_(0.1)
+    assert float(e2) == pytest.approx(float(eager.energy(q)), rel=1e-12)
+    # Hessian-vector products stay eager (no double backward through compiled graphs)
+    x = q.numpy().ravel()
+    hv = tb.scipy_hessp(compiled, q.shape)(x, np.ones_like(x))
+    assert np.isfinite(hv).all()
