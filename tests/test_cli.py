@@ -111,11 +111,15 @@ def test_bad_overrides_fail_at_compose():
         make_cfg("lattice=hexagon")
 
 
-def test_bad_override_fails_on_the_command_line(tmp_path):
-    p = python("-m", "torchbundle", "lattice.n=abc", f"hydra.run.dir={tmp_path}")
-    assert p.returncode != 0
-    assert "Value 'abc' of type 'str' could not be converted to Integer" in p.stderr
-    assert "full_key: lattice.n" in p.stderr
+@pytest.mark.parametrize("override,message", [
+    ("lattice.n=abc", "Value 'abc' of type 'str' could not be converted to Integer\n    full_key: lattice.n"),
+    ("loads.nxx=0.1", "Could not override 'loads.nxx'"),
+])
+def test_bad_override_fails_on_the_command_line(tmp_path, monkeypatch, capsys, override, message):
+    with pytest.raises(SystemExit) as e:
+        hydra_main(monkeypatch, override, f"hydra.run.dir={tmp_path}")
+    assert e.value.code == 1
+    assert message in capsys.readouterr().err
     assert not (tmp_path / "summary.json").exists()
 
 

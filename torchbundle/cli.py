@@ -234,7 +234,7 @@ class ProgressLog:
     """A solver ``callback`` that logs iteration, energy, gradient RMS and
     elapsed time every ``every`` iterations or ``seconds`` seconds."""
 
-    def __init__(self, every: int = 200, seconds: float = 10.0, logger: logging.Logger = log):
+    def __init__(self, every: int = 1000, seconds: float = 5.0, logger: logging.Logger = log):
         self.every, self.seconds, self.log = max(int(every), 1), float(seconds), logger
         self._last = -math.inf
         self.lines = 0
@@ -258,7 +258,7 @@ def solve_scene(cfg, model: Model | None = None, q0: torch.Tensor | None = None,
     if q0 is None:
         q0 = model.initial_state(int(cfg.seed), amplitude=float(s.get("amplitude", 0.05)))
     if callback is None:
-        callback = ProgressLog(s.get("log_every", 200), s.get("log_seconds", 10.0))
+        callback = ProgressLog(s.get("log_every", 1000), s.get("log_seconds", 5.0))
     log.info("solving %s: %s lattice, F=%d, n=%d, terms %s, method %s, gtol %g", cfg.get("name", "scene"),
              model.lattice.kind, model.lattice.num_filaments, model.lattice.n,
              [t.name for t in model.terms], s.method, s.gtol)

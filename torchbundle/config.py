@@ -95,8 +95,8 @@ class SolverConfig:
     time_limit: Optional[float] = None
     history_size: int = 10
     amplitude: float = 0.05
-    log_every: int = 200
-    log_seconds: float = 10.0
+    log_every: int = 1000
+    log_seconds: float = 5.0
 
 
 @dataclass

@@ -272,8 +272,8 @@ def render_views(model, q: torch.Tensor, outdir, *, field: str = "curvature", hi
     vmin, vmax = float(values[inner].min()), float(values[inner].max())
     if vmax <= vmin:
         vmax = vmin + 1e-12
-    def tubes(lines, capping):
-        return lines.tube(radius=radius, n_sides=12, capping=capping) if lines is not None else None
+    def tubes(lines, capping, scale=1.0):
+        return lines.tube(radius=radius * scale, n_sides=12, capping=capping) if lines is not None else None
 
     def shoot(path: Path, size, view: str, show_stiff: bool) -> Path:
         w, h = int(size[0]), int(size[1])
@@ -291,12 +291,14 @@ def render_views(model, q: torch.Tensor, outdir, *, field: str = "curvature", hi
                 content = (1.0, 0.8)
             bar.update(title=field, color="black", n_labels=3, fmt="%.3g", title_font_size=14, label_font_size=12)
             meshes = []
-            inner_tubes = tubes(inner_lines, capping)
+            # Thinner tubes down the axis, where every filament's whole path overlaps its neighbours'.
+            thin = 1.0 if view == "side" else 0.5
+            inner_tubes = tubes(inner_lines, capping, thin)
             if inner_tubes is not None:
                 pl.add_mesh(inner_tubes, scalars=field, cmap=cmap, clim=(vmin, vmax), smooth_shading=True,
                             scalar_bar_args=bar)
                 meshes.append(inner_tubes)
-            stiff_tubes = tubes(stiff_lines, capping) if show_stiff else None
+            stiff_tubes = tubes(stiff_lines, capping, thin) if show_stiff else None
             if stiff_tubes is not None:
                 pl.add_mesh(stiff_tubes, color="grey", opacity=float(stiff_opacity), smooth_shading=True)
                 meshes.append(stiff_tubes)
