@@ -221,3 +221,20 @@ def test_classify_bad_inputs(asm):
         M.end_shortening(asm.reference_positions(), "asm")
     with pytest.raises(ValueError, match="batch"):
         classify(m, m.reference_state([2])).label
+
+
+def test_cli_summary_carries_label_and_measures(tmp_path):
+    import json
+
+    from hydra import compose, initialize_config_dir
+
+    from torchbundle import cli
+
+    with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
+        cfg = compose(config_name="config", overrides=[
+            "lattice.l=2", "lattice.m=4", "lattice.n=6", "lattice.length=4", "loads.nx=0.0", "loads.np=0.3",
+            "solver.gtol=1e-5", "solver.time_limit=null", "render=off", f"outdir={tmp_path}"])
+    s = cli.run(cfg)
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    assert s["label"] == on_disk["label"] == "pinched"
+    assert on_disk["measures"]["pinch_depth_max"] > 0.01 and on_disk["alternating"] is False

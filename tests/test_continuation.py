@@ -37,8 +37,12 @@ def test_single_filament_path_across_the_euler_load():
     # the buckled states are stable (their rotation about the axis is a zero mode)
     assert all(s.eigenvalues[0] > -1e-6 for s in up[2:])
     assert up[2].retries >= 1  # the straight start had to escape along the buckling mode
-    # elastica: end shortening ≈ 2 (P/P_cr - 1) near onset (pinned column)
-    assert short[2] == pytest.approx(2 * (1.1 * PCR / tb.stability.critical_load(column, 5, 15) - 1), rel=0.15)
+    # the pinned elastica's end shortening at P/P_cr_n (measured: 3% at n = 24, falling as O(1/n²))
+    from torchbundle.analysis.jobs import elastica_shortening
+
+    pcr_n = tb.stability.critical_load(column, 5, 15)
+    for s, v in zip(up[2:], short[2:]):
+        assert v == pytest.approx(elastica_shortening(s.load / pcr_n), rel=0.05)
     # a supercritical bifurcation: no hysteresis between the up and down paths
     assert res.hysteresis == []
     assert res.jumps and res.jumps[0][:3] == ("up", loads[1], loads[2])
@@ -77,3 +81,50 @@ def test_seed_consistency_on_a_column():
         seed_consistency(column, [1.0], [0], level=0)
     with pytest.raises(ValueError, match="seeds must hold"):
         seed_consistency(column, [1.0], [])
+
+
+# -- the analysis jobs of conf/experiment/analysis, at tiny size ----------------
+def _cfg(*overrides):
+    from hydra import compose, initialize_config_dir
+
+    from torchbundle import cli
+
+    with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
+        return compose(config_name="config", overrides=list(overrides))
+
+
+def test_euler_validation_job_tiny(tmp_path):
+    from torchbundle import cli
+
+    cfg = _cfg("experiment=analysis/euler_validation", f"outdir={tmp_path}", "params.ns=[8,16,32]",
+               "params.c3_study=[1000.0,1.0e6]", "params.n_c3=16", "params.path_n=8",
+               "params.path_fractions=[0.8,1.2]")
+    s = cli.run(cfg)
+    rec = json.loads((tmp_path / "euler_validation.json").read_text())
+    assert abs(s["orders"]["pinned"] - 2) < 0.1 and abs(s["orders"]["clamp"] - 1) < 0.2
+    assert rec["path"]["labels"] == ["straight", "internal_buckling"]
+    for f in ("euler_convergence.png", "euler_load_response.png", "euler_eigenvalues.png"):
+        assert (tmp_path / f).stat().st_size > 1000, f
+    assert json.loads((tmp_path / "summary.json").read_text())["orders"] == s["orders"]
+
+
+def test_breakthrough_and_phase_jobs_tiny(tmp_path):
+    from torchbundle import cli
+
+    small = ["lattice.l=2", "lattice.m=5", "lattice.length=4", "params.n=6", "params.max_iter=300",
+             "params.time_limit=null"]
+    cfg = _cfg("experiment=analysis/breakthrough_np02", f"outdir={tmp_path / 'b'}", *small,
+               "params.loads=[0.05,0.3]", "params.seeds=[0,1]", "params.animate=true")
+    s = cli.run(cfg)
+    assert len(s["fractions"]) == 2 and all(0 <= f <= 1 for f in s["fractions"])
+    rec = json.loads((tmp_path / "b" / "breakthrough_np02.json").read_text())
+    assert len(rec["path"]["labels"]) == 2
+    assert (tmp_path / "b" / "breakthrough_path.gif").stat().st_size > 1000
+    cfg = _cfg("experiment=analysis/phase_diagram_asm", f"outdir={tmp_path / 'p'}", *small,
+               "params.nx=[0.0,0.3]", "params.np=[0.0,0.1]")
+    s = cli.run(cfg)
+    assert len(s["labels"]) == 2 and len(s["labels"][0]) == 2
+    assert s["labels"][0][0] == "straight"  # no load at all
+    assert (tmp_path / "p" / "phase_diagram_asm.png").stat().st_size > 1000
+    with pytest.raises(ValueError, match="params: unknown key"):
+        cli.run(_cfg("experiment=analysis/phase_diagram_asm", f"outdir={tmp_path / 'x'}", "+params.bogus=1"))

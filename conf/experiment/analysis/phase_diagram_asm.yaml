@@ -1,0 +1,19 @@
+# @package _global_
+# Behaviour labels of the axisymmetric 5x15 bundle over a grid of axial load
+# N_x and radial pinch N_p: every scene of the grid in one batched solve with
+# per-scene load coefficients, classified by tb.analysis.classify.
+#   python -m torchbundle experiment=analysis/phase_diagram_asm
+defaults:
+  - override /lattice: axisymmetric
+  - override /render: "off"
+
+name: phase_diagram_asm
+job: torchbundle.analysis.jobs.phase_diagram_asm
+params:
+  n: 16
+  nx: [0.0, 0.2, 0.4, 0.6, 0.8]
+  np: [0.0, 0.1, 0.2]
+  seed: 0
+  gtol: 1.0e-5
+  max_iter: 3000
+  time_limit: 240.0

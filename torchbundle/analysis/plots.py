@@ -1,0 +1,203 @@
+"""Figures of the analysis (matplotlib, Agg backend) and a load-path animation (PyVista + imageio).
+
+Each function writes one file and returns its path; none opens a window.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from .classify import LABELS
+
+#: One colour per label, fixed so that figures compare.
+LABEL_COLOURS = {"straight": "#bdbdbd", "pinched": "#4393c3", "internal_buckling": "#fdb863",
+                 "breakthrough": "#d6604d", "torsional_buckling": "#5aae61", "rotated": "#8073ac"}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def load_response(path, loads, shortening, deflection, *, down=None, critical=None, xlabel="axial load $N_x$",
+                  title=None) -> Path:
+    """End shortening and maximum lateral deflection against load.
+
+    Args:
+        path: output image file.
+        loads, shortening, deflection: (M,) arrays of the increasing path.
+        down: optional ``(loads, shortening, deflection)`` of the decreasing path.
+        critical: a load to mark (dashed line), e.g. the Euler load.
+    """
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    for ax, y, name in ((axes[0], shortening, "end shortening $(L - x_n)/L$"),
+                        (axes[1], deflection, "max lateral deflection")):
+        ax.plot(loads, y, "o-", label="load increasing")
+        if down is not None:
+            ax.plot(down[0], down[1 if ax is axes[0] else 2], "x--", label="load decreasing")
+        if critical is not None:
+            ax.axvline(critical, color="k", ls=":", label=f"critical load {critical:.4g}")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(name)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def eigenvalues_vs_load(path, loads, eigenvalues, *, critical=None, xlabel="axial load $N_x$", title=None) -> Path:
+    """The lowest Hessian eigenvalues (M, k) against load, the critical load marked."""
+    plt = _plt()
+    ev = np.atleast_2d(np.asarray(eigenvalues, dtype=float))
+    if ev.shape[0] != len(loads):
+        ev = ev.T
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    for i in range(ev.shape[1]):
+        ax.plot(loads, ev[:, i], "o-", ms=3, label=f"$\\lambda_{i + 1}$")
+    ax.axhline(0, color="k", lw=0.8)
+    if critical is not None:
+        ax.axvline(critical, color="r", ls="--", label=f"critical load {critical:.5g}")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("lowest Hessian eigenvalues")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    if title:
+        ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def convergence(path, ns, errors: dict, *, title=None) -> Path:
+    """Relative error of critical loads against n (log-log), one line a condition, with fitted orders."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    ns = np.asarray(ns, dtype=float)
+    for name, err in errors.items():
+        err = np.abs(np.asarray(err, dtype=float))
+        order = -np.polyfit(np.log(ns), np.log(err), 1)[0]
+        ax.loglog(ns, err, "o-", label=f"{name} (order {order:.2f})")
+    ax.set_xlabel("n (edges per filament)")
+    ax.set_ylabel("relative error of the critical load")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, which="both")
+    if title:
+        ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def phase_diagram(path, nx: Sequence[float], np_: Sequence[float], labels, *, converged=None, title=None) -> Path:
+    """Labels on a grid of (N_x, N_p): ``labels[i][j]`` is the label at ``(nx[j], np_[i])``.
+
+    Unconverged scenes are drawn hollow.
+    """
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.6, 3.8))
+    seen = set()
+    for i, p in enumerate(np_):
+        for j, x in enumerate(nx):
+            lab = labels[i][j]
+            ok = True if converged is None else bool(converged[i][j])
+            ax.scatter([x], [p], s=260, marker="s", edgecolors=LABEL_COLOURS[lab], linewidths=2,
+                       facecolors=LABEL_COLOURS[lab] if ok else "none",
+                       label=lab if lab not in seen else None)
+            seen.add(lab)
+    ax.set_xlabel("axial load $N_x$")
+    ax.set_ylabel("radial pinch $N_p$")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    if title:
+        ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def consistency(path, loads, fractions, *, level=None, critical=None, label="breakthrough", title=None) -> Path:
+    """Fraction of seeds showing ``label`` against load (thesis 8.2.2)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    ax.plot(loads, fractions, "o-")
+    if level is not None:
+        ax.axhline(level, color="k", ls=":", label=f"level {level:g}")
+    if critical is not None:
+        ax.axvline(critical, color="r", ls="--", label=f"critical load {critical:.4g}")
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_xlabel("axial load $N_x$")
+    ax.set_ylabel(f"fraction of seeds: {label}")
+    ax.grid(alpha=0.3)
+    if level is not None or critical is not None:
+        ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def animate_path(path, model_of_load, steps, *, size=(900, 320), fps=2) -> Path:
+    """A GIF of a load path: one off-screen PyVista side view a step.
+
+    Args:
+        path: the ``.gif`` file.
+        model_of_load: ``load -> Model`` (the path's ``build``).
+        steps: :class:`~torchbundle.continuation.Step` objects (single scenes).
+    """
+    import tempfile
+
+    import imageio.v2 as imageio
+
+    from .. import render
+
+    frames = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, st in enumerate(steps):
+            d = Path(tmp) / f"{i:03d}"
+            model = model_of_load(st.load)
+            paths = render.render_views(model, st.q, d, side_size=tuple(size), end_size=(size[1], size[1]))
+            img = imageio.imread(paths["side_png"])
+            frames.append(_caption(img, f"{st.direction}  load {st.load:.4g}  {st.label}"))
+    path = Path(path)
+    imageio.mimsave(path, frames, duration=1.0 / fps, loop=0)
+    return path
+
+
+def _caption(img: np.ndarray, text: str) -> np.ndarray:
+    """The frame with a caption strip above it (drawn with matplotlib)."""
+    plt = _plt()
+    h, w = img.shape[:2]
+    fig = plt.figure(figsize=(w / 100, (h + 40) / 100), dpi=100)
+    ax = fig.add_axes([0, 0, 1, h / (h + 40)])
+    ax.imshow(img)
+    ax.axis("off")
+    fig.text(0.01, 1 - 20 / (h + 40), text, fontsize=12, va="center")
+    fig.canvas.draw()
+    out = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    plt.close(fig)
+    return out
+
+
+__all__ = ["LABEL_COLOURS", "load_response", "eigenvalues_vs_load", "convergence", "phase_diagram", "consistency",
+           "animate_path"]
+assert set(LABEL_COLOURS) == set(LABELS)
