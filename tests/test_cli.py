@@ -222,6 +222,14 @@ def not_a_dict_job(cfg, outdir):
     return 3
 
 
+def solving_job(cfg, outdir):
+    """A job that solves the scene itself and adds a measure."""
+    model = cli.build_model(cfg)
+    result = cli.solve_scene(cfg, model)
+    cli.write_outputs(outdir, cfg, model, result, extra={"label": "straight"})
+    return {"measures": {"end_x": float(model.positions(result.q)[:, -1, 0].mean())}}
+
+
 def with_terms(cfg, terms):
     # As an experiment config would set them (conf/terms/ is a config group, so a
     # command-line "terms=[...]" override is read as a group choice).
@@ -250,6 +258,10 @@ def test_job_dispatch(tmp_path):
     assert (tmp_path / "probe.txt").read_text() == "7"
     assert json.loads((tmp_path / "summary.json").read_text())["value"] == 7
     assert not (tmp_path / "result.npz").exists()
+    s = cli.run(make_cfg(*TINY, "render=off", "job=test_cli.solving_job"), outdir=tmp_path / "d")
+    assert s["label"] == "straight" and s["converged"] is True and 0 < s["measures"]["end_x"] <= 4.0
+    assert json.loads((tmp_path / "d" / "summary.json").read_text()) == s
+    assert tb.load_result(tmp_path / "d" / "result.npz").q.shape == (2, 8, 6)
     with pytest.raises(ValueError, match="job: cannot import 'test_cli.nope'"):
         cli.run(make_cfg("job=test_cli.nope", "resume=false"), outdir=tmp_path / "b")
     with pytest.raises(TypeError, match="must return a dict"):

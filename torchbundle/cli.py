@@ -445,6 +445,13 @@ def run(cfg, outdir=None) -> dict:
         if not isinstance(record, dict):
             raise TypeError(f"job {job} must return a dict, got {type(record).__name__}")
         summary = out / "summary.json"
+        if summary.is_file():  # the job wrote its own (e.g. by write_outputs): keep it, add the returned values
+            import json
+
+            try:
+                record = {**json.loads(summary.read_text()), **record}
+            except ValueError:
+                pass
         record = dict(record)
         record.setdefault("name", cfg.get("name", "scene"))
         record.setdefault("job", job)
