@@ -202,3 +202,17 @@ def test_cross_section_experiment_builds_from_its_config(tmp_path):
     assert model.lattice.num_filaments == 61 and model.lattice.n == 4
     summary = cli.run(cfg)
     assert (tmp_path / "summary.json").is_file() and "energies" in summary
+
+
+def test_hexagonal_lattice_option_of_the_cli():
+    from hydra import compose, initialize_config_dir
+
+    from torchbundle import cli
+
+    with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
+        cfg = compose(config_name="config", overrides=["lattice=hexagonal", "lattice.rings=3", "lattice.n=5"])
+    lat = cli.build_lattice(cfg)
+    assert isinstance(lat, tb.HexagonalLattice) and lat.num_filaments == 37 and lat.spacing == 0.25
+    model = cli.build_model(cfg)
+    assert "radial_pinch" in [t.name for t in model.terms]
+    assert torch.isfinite(model.energy(model.initial_state(0)))

@@ -28,7 +28,7 @@ from . import config as _config
 from .boundary import Clamped, ClampedJoint, Pinned
 from .energy import AxialLoad, Bending, EnergyTerm, NonOverlap, PinchLoad, RadialPinchLoad, RotationLoad, Springs
 from .io import save_solve, write_json
-from .lattice import AxisymmetricLattice, CartesianLattice, Lattice, TriangulatedLattice
+from .lattice import AxisymmetricLattice, CartesianLattice, HexagonalLattice, Lattice, TriangulatedLattice
 from .model import Model
 from .solve import IterationInfo, Result, minimize
 
@@ -117,6 +117,8 @@ def build_lattice(cfg) -> Lattice:
                              "(lattice.points_file=path/to/points.csv)")
         pts, stiff = read_points(lat.points_file)
         return TriangulatedLattice(pts, lat.n, lat.length, stiff=stiff)
+    if kind == "hexagonal":
+        return HexagonalLattice(lat.rings, lat.n, lat.length, spacing=lat.spacing)
     raise ValueError(f"lattice.kind must be one of {_config.LATTICE_KINDS}, got {kind!r}")
 
 

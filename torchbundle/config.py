@@ -19,7 +19,7 @@ from typing import Any, Dict, List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
-LATTICE_KINDS = ("cartesian", "axisymmetric", "triangulated")
+LATTICE_KINDS = ("cartesian", "axisymmetric", "triangulated", "hexagonal")
 BC_KINDS = ("clamped", "pinned", "clamped_pinned")
 CLAMPS = ("penalty", "joint")
 DTYPES = ("float64", "float32")
@@ -30,7 +30,8 @@ class LatticeConfig:
     """The cross-section (MODEL.md §2). ``l`` rows/rings by ``m`` columns/angles,
     ``n`` edges of a filament, ``length`` L. ``width``/``height`` are read by the
     Cartesian lattice, ``radius`` by the axisymmetric one, ``points_file`` (a CSV
-    of ``y, z`` rows, optionally a third 0/1 ``stiff`` column) by the triangulated one."""
+    of ``y, z`` rows, optionally a third 0/1 ``stiff`` column) by the triangulated one,
+    ``rings`` and ``spacing`` by the hexagonal one (``1 + 3 rings (rings + 1)`` filaments)."""
 
     kind: str = MISSING
     l: int = MISSING
@@ -41,6 +42,8 @@ class LatticeConfig:
     height: float = 1.0
     radius: float = 1.0
     points_file: Optional[str] = None
+    rings: int = 2
+    spacing: float = 1.0
 
 
 @dataclass
