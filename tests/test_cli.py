@@ -52,12 +52,18 @@ def points_csv(tmp_path):
     return p
 
 
-@pytest.mark.parametrize("lattice", ["cartesian", "axisymmetric", "triangulated"])
-@pytest.mark.parametrize("bc", ["clamped", "pinned", "clamped_pinned"])
+def _options(group):
+    return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
+
+
+@pytest.mark.parametrize("lattice", _options("lattice"))
+@pytest.mark.parametrize("bc", _options("bc"))
 def test_every_group_option_composes_and_builds(lattice, bc, points_csv):
     extra = [f"lattice.points_file={points_csv}"] if lattice == "triangulated" else []
     loads = ["loads.np=0", "loads.ny=0.01"] if lattice == "cartesian" else []
-    for solver, render in (("lbfgs", "on"), ("scipy", "off")):
+    solvers, renders = _options("solver"), _options("render")
+    for i in range(max(len(solvers), len(renders))):
+        solver, render = solvers[i % len(solvers)], renders[i % len(renders)]
         cfg = make_cfg(f"lattice={lattice}", f"bc={bc}", f"solver={solver}", f"render={render}", "lattice.n=6",
                        *extra, *loads)
         assert cfg.lattice.kind == lattice and cfg.bc.kind == bc and cfg.solver.method == solver
@@ -65,7 +71,7 @@ def test_every_group_option_composes_and_builds(lattice, bc, points_csv):
         model = cli.build_model(cfg)
         names = [t.name for t in model.terms]
         assert ("clamped" in names) is (bc != "pinned") and ("pinned" in names) is (bc != "clamped")
-        assert model.lattice.kind == lattice
+        assert model.lattice.kind == {"hexagonal": "triangulated"}.get(lattice, lattice)
 
 
 @pytest.mark.parametrize("experiment", _experiments() or [None])
@@ -86,18 +92,27 @@ def test_every_experiment_composes_and_builds(experiment, monkeypatch):
 
 
 def test_defaults_and_schema():
+    # The values live once, in the YAML files; the composed config carries them, typed.
     cfg = make_cfg()
-    assert cfg.lattice.kind == "axisymmetric" and (cfg.lattice.l, cfg.lattice.m, cfg.lattice.n) == (5, 15, 40)
-    assert cfg.lattice.length == 24.0 and cfg.lattice.radius == 1.0
-    assert dict(cfg.material) | {} == {"b_int": 1.0, "b_ext": 10.0, "k": 0.01, "c1": 1e-3, "c2": 1.0, "c3": 1000.0,
-                                       "k_diag": None, "signed": True}
-    assert cfg.seed == 0 and cfg.solver.gtol == 1e-5 and cfg.job == "solve" and cfg.params == {}
-    assert cfg.terms == [] and cfg.render.field == "curvature" and cfg.dtype == "float64"
-    cart = make_cfg("lattice=cartesian")
-    assert (cart.lattice.l, cart.lattice.m, cart.lattice.n, cart.lattice.width, cart.lattice.height) == (5, 5, 40, 1, 1)
-    # The groups carry the keys the issue names.
+    top = OmegaConf.load(CONF / "config.yaml")
+    for group, option in (("lattice", "axisymmetric"), ("bc", "clamped_pinned"), ("solver", "lbfgs"),
+                          ("render", "on")):
+        for k, v in OmegaConf.load(CONF / group / f"{option}.yaml").items():
+            assert cfg[group][k] == v, (group, k)
+    for k, v in top.material.items():
+        assert cfg.material[k] == v and isinstance(cfg.material[k], float), k
+    for k, v in top.loads.items():
+        assert cfg.loads[k] == v, k
     assert set(cfg.loads) == {"nx", "ny", "nz", "np", "nrot"}
-    assert SolverConfig().time_limit is None
+    assert {"b_int", "b_ext", "k", "c1", "c2", "c3"} <= set(cfg.material)
+    assert {"kind", "l", "m", "n", "length", "width", "height", "radius", "points_file"} <= set(cfg.lattice)
+    assert isinstance(cfg.lattice.n, int) and isinstance(cfg.lattice.length, float)
+    assert cfg.seed == 0 and cfg.job == "solve" and cfg.params == {} and cfg.terms == []
+    assert cfg.render.field == "curvature" and cfg.dtype == "float64" and cfg.threads == 1 and cfg.resume is True
+    cart = make_cfg("lattice=cartesian")
+    for k, v in OmegaConf.load(CONF / "lattice" / "cartesian.yaml").items():
+        assert cart.lattice[k] == v, k
+    assert SolverConfig().time_limit is None and SolverConfig().gtol == 1e-5
 
 
 def test_bad_overrides_fail_at_compose():
@@ -167,12 +182,17 @@ def test_triangulated_points_file_with_stiff_column(tmp_path):
 
 
 # -- the model map ---------------------------------------------------------------
+def cfg_value(key):
+    return OmegaConf.select(OmegaConf.load(CONF / "config.yaml"), key)
+
+
 def test_build_model_assembles_only_nonzero_terms():
     names = lambda m: [t.name for t in m.terms]  # noqa: E731
     m = cli.build_model(make_cfg("loads.nx=0.3", "loads.np=0.1", "loads.nrot=0.0"))
     assert names(m) == ["bending", "springs", "non_overlap", "axial", "radial_pinch", "clamped", "pinned"]
     assert float(m.term("axial").force) == 0.3 and float(m.term("radial_pinch").force) == 0.1
-    assert float(m.term("bending").b_ext) == 10.0 and float(m.term("pinned").c3) == 1000.0
+    assert float(m.term("bending").b_ext) == cfg_value("material.b_ext")
+    assert float(m.term("pinned").c3) == cfg_value("material.c3")
     m = cli.build_model(make_cfg("lattice=cartesian", "loads.nx=0", "loads.np=0", "loads.nz=0.02", "bc=pinned",
                                  "loads.nrot=0.01", "material.c1=0", "bc.twist=0.1"))
     assert names(m) == ["bending", "springs", "pinch", "rotation", "pinned"]
