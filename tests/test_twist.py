@@ -73,6 +73,10 @@ def test_sweep_is_a_continuation_with_a_linear_start():
     assert k1 > 0 and k2 == pytest.approx(k1, rel=2e-2)  # linear elasticity at small twist
     assert data["energy"][2] > data["energy"][1] > data["energy"][0]
     assert set(data["energies"]) >= {"bending", "springs", "pinned", "clamped"}
+    # the end cross-section has turned through the prescribed twist (analysis.twist_profile, layer n),
+    # short of it by the pinned penalty's compliance (C3 = 100): measured 0.0984
+    x = model.positions(torch.as_tensor(data["q"][2]))
+    assert tb.analysis.twist_profile(x, model.lattice)[-1].item() == pytest.approx(0.1, rel=3e-2)
 
 
 def test_batched_torque_per_scene():
