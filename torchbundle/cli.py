@@ -473,9 +473,11 @@ def run(cfg, outdir=None) -> dict:
     paths = write_outputs(out, cfg, model, result)
     breakdown = ", ".join(f"{k} {_fmt(v)}" for k, v in result.energies.items())
     files = ", ".join(f"{k} {p}" for k, p in paths.items() if k != "summary")
-    log.info("done: energy %s (%s); converged %s after %s iterations (%s), %.1f s; files: %s; summary %s",
-             _fmt(result.energy), breakdown, _fmt(result.converged), _fmt(result.iterations), result.message,
-             result.wall_time, files, paths["summary"])
     import json
 
-    return json.loads(paths["summary"].read_text())
+    summary = json.loads(paths["summary"].read_text())
+    label = f"; label {summary['label']}" if summary.get("label") is not None else ""
+    log.info("done: energy %s (%s); converged %s after %s iterations (%s), %.1f s%s; files: %s; summary %s",
+             _fmt(result.energy), breakdown, _fmt(result.converged), _fmt(result.iterations), result.message,
+             result.wall_time, label, files, paths["summary"])
+    return summary

@@ -245,7 +245,9 @@ def render_views(model, q: torch.Tensor, outdir, *, field: str = "curvature", hi
     (looking down the axis) of state ``q`` (2, F, n) into ``outdir``.
 
     Interior filaments are tubes coloured by ``field`` (one of
-    :data:`FIELDS`, shared colour range in both views); stiff filaments are
+    :data:`FIELDS`); in the end view, where a tube shows only its near end,
+    each filament is coloured by its largest-magnitude value along its
+    length. Stiff filaments are
     grey with ``stiff_opacity``, and left out of the end view when
     ``hide_stiff_in_end_view``. Returns ``{"side_png": path, "end_png": path}``.
     """
@@ -267,38 +269,41 @@ def render_views(model, q: torch.Tensor, outdir, *, field: str = "curvature", hi
     stiff = model.lattice.stiff.cpu().numpy().astype(bool)
     radius = float(tube_radius) if tube_radius is not None else _default_tube_radius(model.lattice)
     inner = ~stiff if (~stiff).any() else np.ones_like(stiff)
-    inner_lines = _merged_lines(x, values, field, inner)
-    stiff_lines = _merged_lines(x, values, field, stiff) if (~stiff).any() else None
-    vmin, vmax = float(values[inner].min()), float(values[inner].max())
-    if vmax <= vmin:
-        vmax = vmin + 1e-12
-    def tubes(lines, capping, scale=1.0):
+    # The end view looks down the axis, where a tube shows only its near end:
+    # there each filament carries its largest value along its length.
+    at = np.abs(values).argmax(1)
+    peak = np.repeat(values[np.arange(len(values)), at][:, None], values.shape[1], axis=1)
+
+    def tubes(vals, which, capping, scale):
+        lines = _merged_lines(x, vals, field, which)
         return lines.tube(radius=radius * scale, n_sides=12, capping=capping) if lines is not None else None
 
     def shoot(path: Path, size, view: str, show_stiff: bool) -> Path:
         w, h = int(size[0]), int(size[1])
-        # The end view looks down the axis: open tubes show each filament's
-        # whole projected path instead of its near end cap.
-        capping = view == "side"
+        vals = values if view == "side" else peak
+        vmin, vmax = float(vals[inner].min()), float(vals[inner].max())
+        if vmax <= vmin:
+            vmax = vmin + max(abs(vmin), 1.0) * 1e-9
         pl = pv.Plotter(off_screen=True, window_size=[w, h])
         try:
             pl.set_background("white")
             if view == "side":  # a wide picture: the colour bar on the right
-                bar = dict(vertical=True, position_x=0.88, position_y=0.1, width=0.05, height=0.8)
+                bar = dict(vertical=True, position_x=0.88, position_y=0.1, width=0.05, height=0.8, title=field)
                 content = (0.84, 1.0)
             else:  # a square one: the colour bar along the bottom
-                bar = dict(vertical=False, position_x=0.2, position_y=0.02, width=0.6, height=0.1)
+                bar = dict(vertical=False, position_x=0.2, position_y=0.02, width=0.6, height=0.1,
+                           title=f"{field}, largest along the filament")
                 content = (1.0, 0.8)
-            bar.update(title=field, color="black", n_labels=3, fmt="%.3g", title_font_size=14, label_font_size=12)
+            bar.update(color="black", n_labels=3, fmt="%.3g", title_font_size=14, label_font_size=12)
             meshes = []
             # Thinner tubes down the axis, where every filament's whole path overlaps its neighbours'.
-            thin = 1.0 if view == "side" else 0.5
-            inner_tubes = tubes(inner_lines, capping, thin)
+            thin = 1.0 if view == "side" else 0.7
+            inner_tubes = tubes(vals, inner, True, thin)
             if inner_tubes is not None:
                 pl.add_mesh(inner_tubes, scalars=field, cmap=cmap, clim=(vmin, vmax), smooth_shading=True,
                             scalar_bar_args=bar)
                 meshes.append(inner_tubes)
-            stiff_tubes = tubes(stiff_lines, capping, thin) if show_stiff else None
+            stiff_tubes = tubes(vals, stiff, True, thin) if show_stiff and (~stiff).any() else None
             if stiff_tubes is not None:
                 pl.add_mesh(stiff_tubes, color="grey", opacity=float(stiff_opacity), smooth_shading=True)
                 meshes.append(stiff_tubes)
