@@ -588,3 +588,200 @@ def test_resume_redoes_a_scene_whose_result_is_damaged(tmp_path, damage, caplog)
     assert not redo.get("skipped")
     assert any("redoing the scene" in r.getMessage() for r in caplog.records)
     assert tb.load_result(path).energy == pytest.approx(first["energy"], rel=1e-12)
+
+
+# ---------------------------------------------------------------------------
+# Extreme parameters: converged, or a clear "did not converge", never a crash or a hang
+# ---------------------------------------------------------------------------
+
+def bundle(b_int=1.0, b_ext=10.0, k=0.01, c2=1.0, nx=0.5, n=6, dtype=F64):
+    lat = tb.AxisymmetricLattice(2, 4, n, 3.0)
+    return tb.Model(lat, [tb.Bending(b_int, b_ext), tb.Springs(k), tb.NonOverlap(1e-3, c2), tb.AxialLoad(nx),
+                          tb.RadialPinchLoad(0.05)], boundary=[tb.Clamped(100.0), tb.Pinned(100.0)], dtype=dtype)
+
+
+@pytest.mark.parametrize("method", ["lbfgs", "scipy", "batched"])
+@pytest.mark.parametrize("factor", [10.0, 1e3])
+def test_load_far_above_critical(method, factor):
+    """A pinned rod at 10 and 1000 P_Euler: it folds straight back (x_end = -L),
+    the only minimum the pinned end allows, E = -N_x L."""
+    model = rod(8, factor * P_EULER)
+    res = tb.minimize(model, model.initial_state(0), method=method, gtol=1e-6, max_iter=3000, time_limit=20)
+    assert bool(res.converged), res  # measured 17-53 iterations
+    assert_clean_outcome(res, model, time_limit=20)
+    assert res.energy.item() == pytest.approx(-factor * P_EULER, rel=1e-9)
+
+
+@pytest.mark.parametrize("case", [
+    dict(b_int=1e-3, b_ext=10.0),  # B_ext/B_int = 1e4
+    dict(k=1e-8), dict(k=1e2),
+    dict(c2=100.0), dict(c2=100.0, nx=5.0),
+    dict(c2=100.0, dtype=F32),  # exp(C2) overflows float32: inverted tetrahedra are +inf
+    dict(nx=500.0),  # 10³ × a filament's Euler load here
+], ids=lambda c: ",".join(f"{k}={v}" for k, v in c.items()))
+@pytest.mark.parametrize("method", ["lbfgs", "scipy", "batched"])
+def test_extreme_parameters_end_cleanly(case, method):
+    model = bundle(**case)
+    q0 = model.initial_state(0)
+    try:
+        res = tb.minimize(model, q0, method=method, gtol=1e-5 if model.dtype == F64 else 1e-2, max_iter=300,
+                          time_limit=10, on_nonfinite="return")
+    except tb.NonFiniteError as exc:  # pragma: no cover - the assertion says why
+        pytest.fail(f"raised {exc}")
+    assert_clean_outcome(res, model, time_limit=10)
+    assert res.energy.item() <= model.energy(q0).item()
+
+
+def test_four_hundred_edges_fast():
+    """n = 400 at 1.1 P_Euler, 300 iterations: not converged, says so, finite."""
+    model = rod(400, 1.1 * P_EULER)
+    res = tb.minimize(model, model.initial_state(0), gtol=1e-7, max_iter=300, time_limit=20)
+    assert_clean_outcome(res, model, time_limit=20)
+    assert bool(res.converged) or "max_iter" in res.message or "time_limit" in res.message, res.message
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["scipy"])  # torch L-BFGS: not converged after its 300 s limit (measured)
+def test_four_hundred_edges_buckle_like_the_elastica(method):  # scipy: 11 s, loaded machine
+    from scipy.special import ellipe, ellipk
+    import scipy.optimize
+
+    model = rod(400, 1.1 * P_EULER)
+    res = tb.minimize(model, model.initial_state(0), method=method, gtol=1e-7, max_iter=100000, time_limit=300)
+    assert bool(res.converged), res
+    m = scipy.optimize.brentq(lambda m: 4 * ellipk(m) ** 2 / math.pi ** 2 - 1.1, 1e-12, 0.999)
+    exact = 2 * (1 - ellipe(m) / ellipk(m))
+    assert 1 - model.positions(res.q)[0, -1, 0].item() == pytest.approx(exact, rel=0.01)
+
+
+# ---------------------------------------------------------------------------
+# Property-based: random lattices, coefficients and states
+# ---------------------------------------------------------------------------
+
+PROPERTY = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+lattices = st.one_of(
+    st.builds(lambda l, m, n: tb.CartesianLattice(l, m, n, 1.5, width=1.0, height=0.7),
+              st.integers(1, 3), st.integers(1, 3), st.integers(2, 4)),
+    st.builds(lambda l, m, n: tb.AxisymmetricLattice(l, m, n, 1.5), st.integers(1, 2), st.integers(3, 5),
+              st.integers(2, 4)),
+)
+stiffness = st.floats(0.0, 10.0, allow_nan=False)
+load = st.floats(-2.0, 2.0, allow_nan=False)
+
+
+def random_angles(shape, seed, amplitude):
+    gen = torch.Generator().manual_seed(seed)
+    return (torch.rand(shape, generator=gen, dtype=F64) * 2 - 1) * amplitude
+
+
+@PROPERTY
+@given(lat=lattices, b=st.tuples(stiffness, stiffness), k=st.tuples(stiffness, stiffness),
+       c=st.tuples(stiffness, st.floats(0.0, 20.0)), c3=stiffness, twist=load, nx=load,
+       seed=st.integers(0, 2 ** 31), amplitude=st.floats(0.0, 4.0))
+def test_penalties_are_nonnegative_and_gradients_finite(lat, b, k, c, c3, twist, nx, seed, amplitude):
+    terms = [tb.Bending(*b), tb.Springs(k[0], k_diag=k[1]), tb.NonOverlap(*c), tb.AxialLoad(nx),
+             tb.RotationLoad(nx)]
+    terms.append(tb.PinchLoad(nx, -nx) if lat.kind == "cartesian" else tb.RadialPinchLoad(nx))
+    model = tb.Model(lat, terms, boundary=[tb.Pinned(c3, twist=twist), tb.Clamped(c3), tb.ClampedJoint()])
+    q = random_angles(model.state_shape, seed, amplitude)
+    energies = model.energies(q)
+    for name in ("bending", "springs", "non_overlap", "pinned", "clamped", "clamped_joint"):
+        assert energies[name].item() >= 0.0, (name, energies[name])
+    e, g = model.energy_and_grad(q)
+    if torch.isfinite(e):
+        assert torch.isfinite(g).all()
+    # the reference state is the minimum of every penalty
+    e0 = model.energies(model.reference_state())
+    for name in ("bending", "springs", "clamped", "clamped_joint"):
+        assert e0[name].item() <= energies[name].item() + 1e-12
+    assert e0["pinned"].item() == pytest.approx(c3 * ((lat.base[:, 1:] - lat.axis) ** 2).sum().item()
+                                                * 2 * (1 - math.cos(twist)), abs=1e-9)
+
+
+def rotate_state(q, beta):
+    """The angles of every tangent turned through ``beta`` about +x, (..., 2, F, n).
+
+    A rotation about x keeps t_x and turns (t_y, t_z); φ comes back from
+    atan2(t_z, |(t_x, t_y)|), which is accurate near the poles (asin is not).
+    """
+    t = tb.tangents(q)
+    c, s = math.cos(beta), math.sin(beta)
+    tx, ty, tz = t[..., 0], t[..., 1] * c - t[..., 2] * s, t[..., 1] * s + t[..., 2] * c
+    return torch.stack((torch.atan2(ty, tx), torch.atan2(tz, torch.hypot(tx, ty))), dim=-3)
+
+
+def symmetric_terms(lat, coef):
+    b, k, c1, c2, f, c3, twist = coef
+    terms = [tb.Bending(b, 3 * b), tb.Springs(k, k_diag=2 * k), tb.NonOverlap(c1, c2), tb.AxialLoad(f),
+             tb.RadialPinchLoad(f), tb.RotationLoad(-f)]
+    return tb.Model(lat, terms, boundary=[tb.Pinned(c3, twist=twist), tb.ClampedJoint()])
+
+
+coefficients = st.tuples(st.floats(0.01, 5.0), st.floats(0.0, 5.0), st.floats(0.0, 1.0), st.floats(0.0, 5.0), load,
+                         st.floats(0.0, 5.0), load)
+
+
+def assert_same_energies(a, b):
+    for name in a:
+        assert a[name].item() == pytest.approx(b[name].item(), rel=1e-9, abs=1e-10), name
+
+
+@PROPERTY
+@given(l=st.integers(1, 2), m=st.integers(3, 6), n=st.integers(2, 4), steps=st.integers(1, 5), coef=coefficients,
+       seed=st.integers(0, 2 ** 31), amplitude=st.floats(0.0, 1.5))
+def test_axisymmetric_energies_invariant_under_a_2pi_over_m_rotation(l, m, n, steps, coef, seed, amplitude):
+    """Turning the whole bundle through 2π s/m about x maps the lattice to
+    itself, filament (i, j) onto (i, j + s): every term but the thesis's
+    angle clamp gives the same energy."""
+    lat = tb.AxisymmetricLattice(l, m, n, 2.0)
+    model = symmetric_terms(lat, coef)
+    q = random_angles(model.state_shape, seed, amplitude)
+    qr = rotate_state(q, 2 * math.pi * steps / m)
+    i, j = torch.meshgrid(torch.arange(l), torch.arange(m), indexing="ij")
+    target = (i * m + (j + steps) % m).flatten()
+    q_rot = torch.empty_like(q)
+    q_rot[:, target] = qr
+    assert_same_energies(model.energies(q), model.energies(q_rot))
+
+
+def test_half_step_rotation_is_not_a_symmetry():
+    """The check above can fail: turning the state by π/m without a lattice
+    symmetry changes the springs' and the non-overlap energy."""
+    lat = tb.AxisymmetricLattice(2, 5, 3, 2.0)
+    model = symmetric_terms(lat, (1.0, 2.0, 0.5, 1.0, 0.3, 1.0, 0.2))
+    q = random_angles(model.state_shape, 0, 1.0)
+    a, b = model.energies(q), model.energies(rotate_state(q, math.pi / 5))
+    assert abs(a["springs"].item() - b["springs"].item()) > 1e-3 * a["springs"].item()
+    assert abs(a["non_overlap"].item() - b["non_overlap"].item()) > 1e-3 * a["non_overlap"].item()
+
+
+@PROPERTY
+@given(seed=st.integers(0, 2 ** 31), count=st.integers(4, 9), beta=st.floats(-math.pi, math.pi), n=st.integers(2, 4),
+       coef=coefficients, amplitude=st.floats(0.0, 1.5))
+def test_triangulated_energies_invariant_under_any_rotation(seed, count, beta, n, coef, amplitude):
+    """The same cross-section built from rotated points, with every tangent
+    rotated too, has the same energies (the axis, the hull's tangential
+    directions and the pinned targets all turn with it)."""
+    from hypothesis import assume
+
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(-1, 1, size=(count, 2))
+    rot = np.array([[math.cos(beta), -math.sin(beta)], [math.sin(beta), math.cos(beta)]])
+    try:
+        lat = tb.TriangulatedLattice(pts, n, 2.0)
+        lat_r = tb.TriangulatedLattice(pts @ rot.T, n, 2.0)
+    except ValueError:
+        assume(False)
+    same = {frozenset(c) for c in lat.cells.tolist()} == {frozenset(c) for c in lat_r.cells.tolist()}
+    assume(same and torch.equal(lat.boundary, lat_r.boundary))
+    # Qhull may list a triangle from another first vertex (3 in 4 cases here),
+    # and MODEL.md's prism cut P1-P3 starts at vertex a: other tetrahedra, so
+    # another penalty for a deformed state. Give both the same vertex order.
+    lat_r.cells = lat.cells.clone()
+    try:
+        a, b = symmetric_terms(lat, coef), symmetric_terms(lat_r, coef)
+    except ValueError:  # a sliver triangle: degenerate reference tetrahedra
+        assume(False)
+    q = random_angles(a.state_shape, seed % 1000, amplitude)
+    assert_same_energies(a.energies(q), b.energies(rotate_state(q, beta)))
