@@ -38,7 +38,7 @@ hydra:
     dir: multirun/${name}/${now:%Y-%m-%d_%H-%M-%S}
     # One folder per scene named by its overrides, so a rerun of the same
     # sweep into the same hydra.sweep.dir finds (and skips) finished scenes.
-    subdir: ${hydra.job.override_dirname}
+    subdir: ${tb_dirname:${hydra.job.override_dirname}}
   job:
     config:
       override_dirname:

@@ -401,6 +401,16 @@ def test_multirun_sweep_collect_and_resume(tmp_path, launcher, monkeypatch, caps
         assert summaries[1].exists()
 
 
+def test_scene_dirname():
+    from torchbundle.config import scene_dirname
+
+    assert scene_dirname("loads.nx=0.4,lattice.n=6") == "loads.nx=0.4,lattice.n=6"
+    assert scene_dirname("experiment=thesis/fig6_4") == "experiment=thesis_fig6_4"
+    assert scene_dirname("") == "default"
+    a, b = scene_dirname("x" * 300 + "1"), scene_dirname("x" * 300 + "2")
+    assert len(a) == 120 and a != b and a == scene_dirname("x" * 300 + "1")
+
+
 def test_collect_command_line(tmp_path, capsys):
     for i, nx in enumerate((0.1, 0.2)):
         d = tmp_path / f"job{i}"

@@ -150,8 +150,26 @@ class Config:
 SCHEMA_NAME = "torchbundle_schema"
 
 
+def scene_dirname(overrides: str, limit: int = 120) -> str:
+    """A sweep job's folder name from Hydra's ``override_dirname``: ``/`` made
+    ``_`` (no nested folders), and a long name cut and ended by a hash of the
+    whole, so it stays unique, stable between reruns (resume) and within the
+    file system's 255-byte limit. Used as ``${tb_dirname:...}`` in conf/config.yaml."""
+    import hashlib
+
+    name = str(overrides).replace("/", "_") or "default"
+    if len(name) > limit:
+        name = name[: limit - 17] + "~" + hashlib.sha256(name.encode()).hexdigest()[:16]
+    return name
+
+
 def register() -> ConfigStore:
-    """Store :class:`Config` as ``torchbundle_schema`` (idempotent)."""
+    """Store :class:`Config` as ``torchbundle_schema`` and the ``tb_dirname``
+    resolver (idempotent)."""
+    from omegaconf import OmegaConf
+
+    if not OmegaConf.has_resolver("tb_dirname"):
+        OmegaConf.register_new_resolver("tb_dirname", scene_dirname)
     cs = ConfigStore.instance()
     cs.store(name=SCHEMA_NAME, node=Config)
     return cs
