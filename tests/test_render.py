@@ -122,6 +122,21 @@ def test_render_rejects_bad_options(bent, tmp_path):
         render.render_views(model, q, tmp_path, stiff_opacity=2)
     with pytest.raises(ValueError, match="render.side_size"):
         render.render_views(model, q, tmp_path, side_size=(10,))
+    with pytest.raises(ValueError, match="render.tube_radius"):
+        render.render_views(model, q, tmp_path, tube_radius=-1.0)
+    assert not list(tmp_path.iterdir())
+
+
+def test_bad_render_option_fails_a_run_before_the_solve(tmp_path, monkeypatch):
+    from test_cli import TINY, make_cfg
+
+    from torchbundle import cli
+
+    called = []
+    monkeypatch.setattr(cli, "solve_scene", lambda *a, **k: called.append(1))
+    with pytest.raises(ValueError, match="render.field must be one of"):
+        cli.run(make_cfg(*TINY, "render.field=stress"), outdir=tmp_path)
+    assert not called
 
 
 @pytest.fixture

@@ -465,9 +465,11 @@ def run(cfg, outdir=None) -> dict:
 
     render_cfg = cfg.get("render")
     if render_cfg is not None and render_cfg.enabled:
-        from .render import offscreen_backend
+        from .render import check_options, offscreen_backend
 
-        offscreen_backend()  # fail before the solve, not after it, when no off-screen OpenGL is installed
+        # Fail before the solve, not after it, on a bad option or no off-screen OpenGL.
+        check_options(**OmegaConf.to_container(render_cfg, resolve=True))
+        offscreen_backend()
     model = build_model(cfg)
     result = solve_scene(cfg, model)
     paths = write_outputs(out, cfg, model, result)

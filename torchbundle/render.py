@@ -238,6 +238,20 @@ def _frame(pl, meshes, w: int, h: int, content) -> None:
     pl.reset_camera_clipping_range()
 
 
+def check_options(field: str = "curvature", stiff_opacity: float = 0.35, side_size=(1600, 500), end_size=(700, 700),
+                  tube_radius: float | None = None, **_) -> None:
+    """Validate render options (the ``render`` config group); ValueError names the key."""
+    if field not in FIELDS:
+        raise ValueError(f"render.field must be one of {FIELDS}, got {field!r}")
+    if not (0.0 <= float(stiff_opacity) <= 1.0):
+        raise ValueError(f"render.stiff_opacity must be in [0, 1], got {stiff_opacity}")
+    for nm, size in (("side_size", side_size), ("end_size", end_size)):
+        if len(size) != 2 or min(int(s) for s in size) < 16:
+            raise ValueError(f"render.{nm} must be [width, height] of at least 16 pixels, got {list(size)}")
+    if tube_radius is not None and not float(tube_radius) > 0:
+        raise ValueError(f"render.tube_radius must be > 0 or null, got {tube_radius}")
+
+
 def render_views(model, q: torch.Tensor, outdir, *, field: str = "curvature", hide_stiff_in_end_view: bool = True,
                  cmap: str = "viridis", stiff_opacity: float = 0.35, tube_radius: float | None = None,
                  side_size=(1600, 500), end_size=(700, 700), prefix: str = "") -> dict[str, Path]:
@@ -251,13 +265,8 @@ def render_views(model, q: torch.Tensor, outdir, *, field: str = "curvature", hi
     grey with ``stiff_opacity``, and left out of the end view when
     ``hide_stiff_in_end_view``. Returns ``{"side_png": path, "end_png": path}``.
     """
-    if field not in FIELDS:
-        raise ValueError(f"render.field must be one of {FIELDS}, got {field!r}")
-    if not (0.0 <= float(stiff_opacity) <= 1.0):
-        raise ValueError(f"render.stiff_opacity must be in [0, 1], got {stiff_opacity}")
-    for nm, size in (("side_size", side_size), ("end_size", end_size)):
-        if len(size) != 2 or min(int(s) for s in size) < 16:
-            raise ValueError(f"render.{nm} must be [width, height] of at least 16 pixels, got {list(size)}")
+    check_options(field=field, stiff_opacity=stiff_opacity, side_size=side_size, end_size=end_size,
+                  tube_radius=tube_radius)
     offscreen_backend()
     import pyvista as pv
 
@@ -324,5 +333,5 @@ def render_views(model, q: torch.Tensor, outdir, *, field: str = "curvature", hi
     return {"side_png": side, "end_png": end}
 
 
-__all__ = ["FIELDS", "INSTALL_HINT", "OffscreenUnavailable", "bundle_multiblock", "offscreen_backend",
+__all__ = ["FIELDS", "INSTALL_HINT", "OffscreenUnavailable", "bundle_multiblock", "check_options", "offscreen_backend",
            "point_fields", "render_views", "write_vtm"]
