@@ -42,7 +42,7 @@ from typing import Callable, Iterable, Sequence
 import torch
 from torch.autograd.gradcheck import GradcheckError
 
-from .boundary import ClampedJoint
+from .boundary import BoundaryCondition, ClampedJoint
 from .energy.base import EnergyTerm
 from .energy.bending import Bending
 from .lattice import AxisymmetricLattice, CartesianLattice, HexagonalLattice, Lattice
@@ -100,8 +100,6 @@ def _model(term: EnergyTerm, lattice: Lattice, companions: Iterable[EnergyTerm] 
     extra = [copy.deepcopy(c) for c in companions] if companions is not None else (
         [Bending(0.3, 2.0)] if isinstance(term, ClampedJoint) else [])
     terms = extra + [term]
-    from .boundary import BoundaryCondition
-
     boundary = [t for t in terms if isinstance(t, BoundaryCondition)]
     model = Model(lattice, [t for t in terms if not isinstance(t, BoundaryCondition)], boundary)
     return model, model.term(term.name)

@@ -108,7 +108,8 @@ class Containment(EnergyTerm):
     interpolant in angle of the radii of the two boundary nodes bracketing
     ``α``, with Catmull–Rom slopes (:func:`sheath_radius`). For a round
     sheath that is the circle through its filaments; along a straight face
-    it follows the face to O(h³) between filaments.
+    it passes through every face filament and stays close to the face
+    between them (within 1% on the tested Cartesian face).
 
     Smoothness: ``ρ_b`` is C¹ in ``α`` and in every node, and the penalty
     ``max(0, ·)²`` is C¹ (zero slope at contact), so the energy is C¹; it is
