@@ -383,8 +383,9 @@ def test_multirun_sweep_collect_and_resume(tmp_path, launcher, monkeypatch, caps
     summaries = sorted(sweep.rglob("summary.json"))
     assert len(summaries) == 2
     assert "loads.nx=0.0," in summaries[0].parent.name and "loads.nx=0.01," in summaries[1].parent.name
-    nx = [json.loads(s.read_text())["loads"]["nx"] for s in summaries]
-    assert nx == [0.0, 0.01]
+    records = [json.loads(s.read_text()) for s in summaries]
+    nx = [r["loads"]["nx"] for r in records]
+    assert nx == [0.0, 0.01] and all(r["threads"] == 1 for r in records)  # one torch thread a job
     out, rows = collect.collect(sweep)
     with open(out) as f:
         table = list(csv.DictReader(f))

@@ -323,6 +323,7 @@ def summary_record(cfg, model: Model, result: Result) -> dict:
         "bc": section("bc"),
         "seed": cfg.get("seed"),
         "dtype": cfg.get("dtype", "float64"),
+        "threads": torch.get_num_threads(),
         "measures": {},
         "config_hash": config_hash(cfg),
         "version": __version__,
