@@ -278,7 +278,10 @@ def test_job_dispatch(tmp_path):
     assert (tmp_path / "probe.txt").read_text() == "7"
     assert json.loads((tmp_path / "summary.json").read_text())["value"] == 7
     assert not (tmp_path / "result.npz").exists()
+    (tmp_path / "d").mkdir()
+    (tmp_path / "d" / "summary.json").write_text('{"stale": true}')  # from a run of another config
     s = cli.run(make_cfg(*TINY, "render=off", "job=test_cli.solving_job"), outdir=tmp_path / "d")
+    assert "stale" not in s
     assert s["label"] == "straight" and s["converged"] is True and 0 < s["measures"]["end_x"] <= 4.0
     assert json.loads((tmp_path / "d" / "summary.json").read_text()) == s
     assert tb.load_result(tmp_path / "d" / "result.npz").q.shape == (2, 8, 6)

@@ -444,6 +444,7 @@ def run(cfg, outdir=None) -> dict:
             raise ValueError(f"job: cannot import {job!r} ({exc}); give 'solve' or a dotted path "
                              f"pkg.module.fn to fn(cfg, outdir) -> dict") from None
         t0 = time.perf_counter()
+        (out / "summary.json").unlink(missing_ok=True)  # any summary.json after the job is the job's own
         record = fn(cfg, out)
         if not isinstance(record, dict):
             raise TypeError(f"job {job} must return a dict, got {type(record).__name__}")
