@@ -40,6 +40,8 @@ hydra:
     # sweep into the same hydra.sweep.dir finds (and skips) finished scenes.
     subdir: ${tb_dirname:${hydra.job.override_dirname}}
   job:
+    # The log file is <run dir>/torchbundle.log (not __main__.log).
+    name: torchbundle
     config:
       override_dirname:
         exclude_keys: [resume, threads, outdir]

@@ -364,6 +364,7 @@ def test_cli_subprocess_end_to_end(tmp_path):
     s = json.loads((run_dir / "summary.json").read_text())
     assert s["name"] == "sub" and s["converged"] is True
     assert (run_dir / ".hydra" / "config.yaml").is_file() and (run_dir / "bundle.vtm").is_file()
+    assert "iter " in (run_dir / "torchbundle.log").read_text()  # progress lines reach Hydra's log file
     assert tb.load_result(run_dir / "result.npz").config.lattice.n == 6
 
 
