@@ -76,27 +76,4 @@ def test_triangulated_orientation_and_hull():
     assert torch.allclose(lat.axis, torch.as_tensor(pts.mean(0)))
 
 
-@pytest.mark.parametrize("args, match", [
-    (dict(l=0, m=3, n=4), "l must be >= 1"),
-    (dict(l=2, m=-1, n=4), "m must be >= 1"),
-    (dict(l=2, m=3, n=1), "n must be >= 2"),
-    (dict(l=2.5, m=3, n=4), "l must be an integer"),
-])
-def test_cartesian_bad_sizes(args, match):
-    with pytest.raises((ValueError, TypeError), match=match):
-        tb.CartesianLattice(args["l"], args["m"], args["n"], 1.0)
-
-
-def test_bad_lengths_and_rings():
-    with pytest.raises(ValueError, match="m must be >= 3"):
-        tb.AxisymmetricLattice(2, 2, 4, 1.0)
-    with pytest.raises(ValueError, match="length must be finite and > 0"):
-        tb.CartesianLattice(2, 2, 4, -1.0)
-    with pytest.raises(ValueError, match="width"):
-        tb.CartesianLattice(2, 2, 4, 1.0, width=0.0)
-    with pytest.raises(ValueError, match="radius"):
-        tb.AxisymmetricLattice(2, 3, 4, 1.0, radius=float("nan"))
-    with pytest.raises(ValueError, match="points must have shape"):
-        tb.TriangulatedLattice(np.zeros((4, 3)), 4, 1.0)
-    with pytest.raises(ValueError, match="same"):
-        tb.TriangulatedLattice(np.array([[0, 0], [1, 0], [0, 1], [0, 0.0]]), 4, 1.0)
+# Bad-input tests (sizes, coefficients, assembly, states, solver arguments) live in tests/test_bad_input.py.

@@ -77,46 +77,4 @@ def test_parameter_state_with_any_torch_optimiser():
     assert model.energy(q).item() < 0.01 * e0
 
 
-@pytest.mark.parametrize("make, match", [
-    (lambda lat: tb.Model(lat, [tb.PinchLoad(0.1, 0.1)]), "PinchLoad cannot be used on a axisymmetric"),
-    (lambda lat: tb.Model(lat, [tb.AxialLoad(0.1), tb.AxialLoad(0.2)]), "duplicates"),
-    (lambda lat: tb.Model(lat, [], boundary=tb.ClampedJoint()), "ClampedJoint needs a Bending"),
-    (lambda lat: tb.Model(lat, [tb.Pinned(1.0)], boundary=tb.AxialLoad(1.0)), "boundary must hold"),
-    (lambda lat: tb.Model("lattice", []), "lattice must be"),
-])
-def test_bad_model_assembly(make, match):
-    lat = tb.AxisymmetricLattice(2, 3, 4, 1.0)
-    with pytest.raises((ValueError, TypeError), match=match):
-        make(lat)
-
-
-def test_radial_pinch_not_on_cartesian():
-    with pytest.raises(ValueError, match="RadialPinchLoad cannot be used on a cartesian lattice"):
-        tb.Model(tb.CartesianLattice(2, 2, 4, 1.0), [tb.RadialPinchLoad(0.1)])
-
-
-@pytest.mark.parametrize("make, match", [
-    (lambda: tb.Bending(-1.0, 1.0), "b_int must be >= 0"),
-    (lambda: tb.Springs(float("nan")), "k must be finite"),
-    (lambda: tb.NonOverlap(1.0, -2.0), "c2 must be >= 0"),
-    (lambda: tb.Pinned(-1.0), "c3 must be >= 0"),
-    (lambda: tb.AxialLoad(float("inf")), "force \\(N_x\\) must be finite"),
-    (lambda: tb.PinchLoad(0.1, float("nan")), "force_z"),
-    (lambda: tb.RotationLoad("big"), "must be a number"),
-    (lambda: tb.AxialLoad(torch.zeros(2, 2)), "scalar or a 1-D tensor"),
-])
-def test_bad_coefficients(make, match):
-    with pytest.raises((ValueError, TypeError), match=match):
-        make()
-
-
-def test_bad_states():
-    model = full_model(tb.CartesianLattice(2, 3, 4, 1.0))
-    with pytest.raises(ValueError, match=r"q must have shape \(\.\.\., 2, 6, 4\)"):
-        model.energy(torch.zeros(2, 6, 5, dtype=torch.float64))
-    with pytest.raises(TypeError, match="q has dtype torch.float32 but the model is torch.float64"):
-        model.energy(torch.zeros(2, 6, 4))
-    with pytest.raises(TypeError, match="floating-point"):
-        model.energy(torch.zeros(2, 6, 4, dtype=torch.int64))
-    with pytest.raises(TypeError, match="q must be a torch.Tensor"):
-        model.energy([[0.0]])
+# Bad-input tests (sizes, coefficients, assembly, states, solver arguments) live in tests/test_bad_input.py.

@@ -144,14 +144,4 @@ def test_limits_return_best_state_not_converged():
         assert torch.isfinite(res.q).all()
 
 
-def test_bad_solver_arguments():
-    model = rod(8, 1.0, tb.Pinned(10.0))
-    q0 = model.initial_state(0)
-    with pytest.raises(ValueError, match="method must be one of"):
-        tb.minimize(model, q0, method="newton")
-    with pytest.raises(ValueError, match="gtol must be a positive number"):
-        tb.minimize(model, q0, gtol=-1.0)
-    with pytest.raises(ValueError, match="max_iter must be a positive integer"):
-        tb.minimize(model, q0, max_iter=0)
-    with pytest.raises(ValueError, match="q must have shape"):
-        tb.minimize(model, q0[:, :, :-1])
+# Bad-input tests (sizes, coefficients, assembly, states, solver arguments) live in tests/test_bad_input.py.

@@ -53,7 +53,8 @@ def as_coefficient(name: str, value, nonnegative: bool) -> torch.Tensor:
     if t.ndim > 1:
         raise ValueError(f"{name} must be a scalar or a 1-D tensor of one value per scene, got shape {tuple(t.shape)}")
     if not bool(torch.isfinite(t).all()):
-        raise ValueError(f"{name} must be finite, got {value!r}")
+        raise ValueError(f"{name} must be finite, got {value!r}: a NaN or inf coefficient makes every energy "
+                         f"NaN; check the value in the config or the computation that produced it")
     if nonnegative and bool((t < 0).any()):
         raise ValueError(f"{name} must be >= 0 (a stiffness or penalty), got {value!r}")
     return t

@@ -91,7 +91,8 @@ class Model(nn.Module):
                             f"got {type(q).__name__}")
         if tuple(q.shape[-3:]) != self.state_shape or q.ndim < 3:
             raise ValueError(f"q must have shape (..., {', '.join(map(str, self.state_shape))}) = "
-                             f"(..., 2, F, n) for this lattice, got {tuple(q.shape)}")
+                             f"(..., 2, F, n) for this lattice, got {tuple(q.shape)}; make one with "
+                             f"model.initial_state(seed) or model.reference_state()")
         if not q.is_floating_point():
             raise TypeError(f"q must be a floating-point tensor, got dtype {q.dtype}")
         if q.dtype != self.dtype:
@@ -167,7 +168,8 @@ class Model(nn.Module):
         """S if some coefficient has a batch dimension, else None."""
         sizes = {getattr(t, c).shape[0] for t in self.terms for c in t.coefficient_names if getattr(t, c).ndim == 1}
         if len(sizes) > 1:
-            raise ValueError(f"coefficients have different batch sizes {sorted(sizes)}")
+            raise ValueError(f"coefficients have different batch sizes {sorted(sizes)}; every per-scene "
+                             f"coefficient tensor must have the same length S (one value per scene)")
         return sizes.pop() if sizes else None
 
     def select(self, s: int) -> "Model":

@@ -226,8 +226,15 @@ def minimize(model: Model, q0, method: str = "lbfgs", gtol: float = 1e-5, max_it
         raise ValueError(f"gtol must be a positive number, got {gtol!r}")
     if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
         raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
+    if time_limit is not None and (isinstance(time_limit, bool) or not isinstance(time_limit, (int, float))):
+        raise TypeError(f"time_limit must be a number of seconds or None, got {time_limit!r}")
     if time_limit is not None and not (time_limit > 0):
         raise ValueError(f"time_limit must be positive seconds or None, got {time_limit!r}")
+    if isinstance(history_size, bool) or not isinstance(history_size, int) or history_size < 1:
+        raise ValueError(f"history_size must be a positive integer (the L-BFGS memory; 10 is typical), "
+                         f"got {history_size!r}")
+    if callback is not None and not callable(callback):
+        raise TypeError(f"callback must be callable (it gets an IterationInfo), got {type(callback).__name__}")
     if isinstance(q0, np.ndarray):
         q0 = torch.as_tensor(q0, dtype=model.dtype, device=model.device)
     model.check_state(q0)
@@ -237,7 +244,8 @@ def minimize(model: Model, q0, method: str = "lbfgs", gtol: float = 1e-5, max_it
     if q0.ndim == 3 and S is not None:
         q0 = q0.expand((S,) + q0.shape).clone()
     if q0.ndim == 4 and S is not None and q0.shape[0] != S:
-        raise ValueError(f"q0 has {q0.shape[0]} scenes but the coefficients have {S}")
+        raise ValueError(f"q0 has {q0.shape[0]} scenes but the coefficients have {S}; give q0 of shape "
+                         f"({S}, 2, F, n), e.g. model.initial_state(list_of_{S}_seeds), or one (2, F, n) state")
     kw = dict(gtol=gtol, max_iter=max_iter, time_limit=time_limit, history_size=history_size,
               callback=callback, on_nonfinite=on_nonfinite)
     if q0.ndim == 4 or method == "batched":

@@ -1,0 +1,329 @@
+"""The catalogue of bad input: each gets an error that says what is wrong
+and how to fix it, and nothing already written is damaged (issue 6).
+
+Sections: lattice sizes and points; coefficients (loads, stiffnesses);
+model assembly (a term on a lattice that cannot host it); states ``q``;
+solver arguments; command-line overrides and configs; result files.
+
+Covered elsewhere, on purpose not repeated here: the CLI's own key checks
+(``tests/test_cli.py::test_bad_values_raise_naming_the_key``,
+``test_bad_overrides_fail_at_compose``), every layout detail of
+``result.npz`` (``tests/test_io.py``: truncated, newer, foreign files,
+atomic writes) and a resume over a damaged result
+(``tests/test_stability.py::test_resume_redoes_a_scene_whose_result_is_damaged``).
+"""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import torchbundle as tb
+
+F64 = torch.float64
+
+
+def full_model(lat):
+    load = tb.PinchLoad(0.1, 0.1) if lat.kind == "cartesian" else tb.RadialPinchLoad(0.1)
+    return tb.Model(lat, [tb.Bending(1, 10), tb.Springs(0.01), tb.NonOverlap(1e-3, 1.0), tb.AxialLoad(0.3), load,
+                          tb.RotationLoad(0.01)], boundary=[tb.Clamped(100.0), tb.Pinned(100.0)])
+
+
+# -- lattices: sizes and points -------------------------------------------------
+@pytest.mark.parametrize("args, match", [
+    (dict(l=0, m=3, n=4), "l must be >= 1, got 0"),
+    (dict(l=-2, m=3, n=4), "l must be >= 1, got -2"),
+    (dict(l=2, m=-1, n=4), "m must be >= 1, got -1"),
+    (dict(l=2, m=0, n=4), "m must be >= 1, got 0"),
+    (dict(l=2, m=3, n=1), "n must be >= 2, got 1. A filament needs at least 2 edges"),
+    (dict(l=2, m=3, n=0), "n must be >= 2, got 0"),
+    (dict(l=2.5, m=3, n=4), "l must be an integer, got 2.5"),
+    (dict(l=2, m=3, n="4"), "n must be an integer, got '4'"),
+    (dict(l=True, m=3, n=4), "l must be an integer"),
+])
+def test_cartesian_bad_sizes(args, match):
+    with pytest.raises((ValueError, TypeError), match=match):
+        tb.CartesianLattice(args["l"], args["m"], args["n"], 1.0)
+
+
+@pytest.mark.parametrize("make, match", [
+    (lambda: tb.AxisymmetricLattice(2, 2, 4, 1.0), r"m must be >= 3, got 2. An axisymmetric ring needs at least 3"),
+    (lambda: tb.AxisymmetricLattice(2, 1, 4, 1.0), "m must be >= 3, got 1"),
+    (lambda: tb.AxisymmetricLattice(0, 4, 4, 1.0), "l must be >= 1, got 0"),
+    (lambda: tb.AxisymmetricLattice(2, 4, 1, 1.0), "n must be >= 2, got 1"),
+    (lambda: tb.AxisymmetricLattice(2, 3, 4, 1.0, radius=float("nan")), "radius must be finite and > 0"),
+    (lambda: tb.AxisymmetricLattice(2, 3, 4, 1.0, radius=-1.0), "radius must be finite and > 0, got -1.0"),
+    (lambda: tb.CartesianLattice(2, 2, 4, -1.0), "length must be finite and > 0, got -1.0"),
+    (lambda: tb.CartesianLattice(2, 2, 4, 0.0), "length must be finite and > 0, got 0.0"),
+    (lambda: tb.CartesianLattice(2, 2, 4, float("inf")), "length must be finite and > 0, got inf"),
+    (lambda: tb.CartesianLattice(2, 2, 4, "long"), "length must be a real number"),
+    (lambda: tb.CartesianLattice(2, 2, 4, 1.0, width=0.0), "width must be finite and > 0"),
+    (lambda: tb.CartesianLattice(2, 2, 4, 1.0, height=-0.5), "height must be finite and > 0"),
+    (lambda: tb.HexagonalLattice(0, 4, 1.0), "rings must be >= 1, got 0"),
+    (lambda: tb.HexagonalLattice(1, 4, 1.0, spacing=0.0), "spacing must be finite and > 0"),
+    (lambda: tb.HexagonalLattice(1, 1, 1.0), "n must be >= 2, got 1"),
+])
+def test_bad_lattice_arguments(make, match):
+    with pytest.raises((ValueError, TypeError), match=match):
+        make()
+
+
+@pytest.mark.parametrize("points, kw, match", [
+    (np.zeros((4, 3)), {}, r"points must have shape \(F, 2\) of \(y, z\), got \(4, 3\)"),
+    (np.zeros(6), {}, "points must have shape"),
+    (np.array([[0, 0], [1, 0.0]]), {}, "needs at least 3 filaments, got 2"),
+    (np.array([[0, 0], [1, 0], [0, 1], [0, 0.0]]), {}, "two filaments share the same"),
+    (np.array([[0, 0], [1, 0], [2, 0.0]]), {}, "cannot be triangulated \\(collinear or degenerate\\)"),
+    (np.array([[0, 0], [1, 0], [0, np.nan]]), {}, "points must be finite"),
+    (np.array([[0, 0], [1, 0], [0, 1.0]]), dict(stiff=[True, False]), r"stiff must be a boolean mask of shape \(3,\)"),
+])
+def test_bad_triangulated_points(points, kw, match):
+    with pytest.raises(ValueError, match=match):
+        tb.TriangulatedLattice(points, 4, 1.0, **kw)
+
+
+# -- coefficients -----------------------------------------------------------------
+@pytest.mark.parametrize("make, match", [
+    (lambda: tb.Bending(-1.0, 1.0), r"b_int must be >= 0 \(a stiffness or penalty\), got -1.0"),
+    (lambda: tb.Bending(1.0, -1e-9), "b_ext must be >= 0"),
+    (lambda: tb.Springs(float("nan")), "k must be finite, got nan: a NaN or inf coefficient makes every energy NaN"),
+    (lambda: tb.Springs(1.0, k_diag=-1.0), "k_diag must be >= 0"),
+    (lambda: tb.NonOverlap(1.0, -2.0), "c2 must be >= 0"),
+    (lambda: tb.NonOverlap(1.0, 1.0, signed="yes"), "signed must be True or False"),
+    (lambda: tb.Pinned(-1.0), "c3 must be >= 0"),
+    (lambda: tb.Pinned(1.0, twist=float("inf")), "twist must be finite"),
+    (lambda: tb.Clamped(float("nan")), "c3 must be finite"),
+    (lambda: tb.AxialLoad(float("inf")), r"force \(N_x\) must be finite, got inf"),
+    (lambda: tb.AxialLoad(float("-inf")), r"force \(N_x\) must be finite"),
+    (lambda: tb.AxialLoad(float("nan")), r"force \(N_x\) must be finite, got nan"),
+    (lambda: tb.PinchLoad(0.1, float("nan")), r"force_z \(N_z\) must be finite"),
+    (lambda: tb.RadialPinchLoad(float("nan")), r"force \(N_p\) must be finite"),
+    (lambda: tb.RotationLoad(float("inf")), r"force \(N_rot\) must be finite"),
+    (lambda: tb.RotationLoad("big"), "must be a number or a tensor, got 'big'"),
+    (lambda: tb.AxialLoad(True), "must be a number or a tensor, got True"),
+    (lambda: tb.AxialLoad(torch.zeros(2, 2)), "scalar or a 1-D tensor of one value per scene, got shape \\(2, 2\\)"),
+    (lambda: tb.AxialLoad(torch.tensor([0.1, math.nan, 0.3])), r"force \(N_x\) must be finite"),
+    (lambda: tb.Bending(torch.tensor([1.0, -1.0]), 1.0), "b_int must be >= 0"),
+    (lambda: tb.AxialLoad(torch.tensor([1 + 1j])), "must be a real tensor"),
+])
+def test_bad_coefficients(make, match):
+    with pytest.raises((ValueError, TypeError), match=match):
+        make()
+
+
+# -- model assembly: a term on a lattice that cannot host it ------------------------
+@pytest.mark.parametrize("make, match", [
+    (lambda lat: tb.Model(lat, [tb.PinchLoad(0.1, 0.1)]),
+     "PinchLoad cannot be used on a axisymmetric lattice; it supports: cartesian"),
+    (lambda lat: tb.Model(tb.HexagonalLattice(1, 4, 1.0), [tb.PinchLoad(0.1, 0.1)]),
+     "PinchLoad cannot be used on a triangulated lattice"),
+    (lambda lat: tb.Model(tb.CartesianLattice(2, 2, 4, 1.0), [tb.RadialPinchLoad(0.1)]),
+     "RadialPinchLoad cannot be used on a cartesian lattice; it supports: axisymmetric, triangulated"),
+    (lambda lat: tb.Model(lat, [tb.AxialLoad(0.1), tb.AxialLoad(0.2)]), r"duplicates \['axial'\]"),
+    (lambda lat: tb.Model(lat, [], boundary=tb.ClampedJoint()), "ClampedJoint needs a Bending term in the model"),
+    (lambda lat: tb.Model(lat, [tb.Pinned(1.0)], boundary=tb.AxialLoad(1.0)),
+     r"boundary must hold boundary conditions \(Pinned, Clamped, ClampedJoint\), got AxialLoad"),
+    (lambda lat: tb.Model(lat, ["bending"]), "terms and boundary must be EnergyTerm objects, got str"),
+    (lambda lat: tb.Model("lattice", []), "lattice must be a torchbundle Lattice, got str"),
+])
+def test_bad_model_assembly(make, match):
+    lat = tb.AxisymmetricLattice(2, 3, 4, 1.0)
+    with pytest.raises((ValueError, TypeError), match=match):
+        make(lat)
+
+
+def test_mismatched_batch_sizes():
+    lat = tb.CartesianLattice(1, 1, 4, 1.0)
+    model = tb.Model(lat, [tb.Bending(torch.ones(2), 1.0), tb.AxialLoad(torch.ones(3))])
+    with pytest.raises(ValueError, match=r"different batch sizes \[2, 3\]; every per-scene coefficient tensor"):
+        model.batch_size()
+    ok = tb.Model(lat, [tb.Bending(1.0, 1.0), tb.AxialLoad(torch.tensor([0.1, 0.2, 0.3], dtype=F64))])
+    with pytest.raises(ValueError, match=r"q0 has 2 scenes but the coefficients have 3; give q0 of shape \(3, 2, F, n\)"):
+        tb.minimize(ok, ok.initial_state([0, 1]))
+
+
+# -- states ---------------------------------------------------------------------------
+def test_bad_states():
+    model = full_model(tb.CartesianLattice(2, 3, 4, 1.0))
+    with pytest.raises(ValueError, match=r"q must have shape \(\.\.\., 2, 6, 4\) .* make one with model.initial_state"):
+        model.energy(torch.zeros(2, 6, 5, dtype=F64))
+    with pytest.raises(ValueError, match=r"q must have shape"):
+        model.energy(torch.zeros(6, 4, dtype=F64))
+    with pytest.raises(TypeError, match=r"q has dtype torch.float32 but the model is torch.float64; convert one"):
+        model.energy(torch.zeros(2, 6, 4))
+    with pytest.raises(TypeError, match="q must be a floating-point tensor, got dtype torch.int64"):
+        model.energy(torch.zeros(2, 6, 4, dtype=torch.int64))
+    with pytest.raises(TypeError, match="q must be a torch.Tensor"):
+        model.energy([[0.0]])
+    with pytest.raises(ValueError, match=r"q0 must be \(2, F, n\) or \(S, 2, F, n\)"):
+        tb.minimize(model, torch.zeros(1, 1, 2, 6, 4, dtype=F64))
+    with pytest.raises(TypeError, match="q has dtype torch.float32"):
+        tb.minimize(model, torch.zeros(2, 6, 4))
+
+
+def test_nan_state_is_refused_and_nothing_is_lost():
+    model = full_model(tb.CartesianLattice(2, 2, 4, 1.0))
+    q0 = model.initial_state(0)
+    q0[0, 1, 2] = math.nan
+    for method in ("lbfgs", "scipy", "batched"):
+        with pytest.raises(tb.NonFiniteError, match=r"(not finite|non-finite energy or gradient) at the initial state.*check the loads and") as info:
+            tb.minimize(model, q0, method=method)
+        kept = info.value.result.q.reshape(q0.shape)
+        assert torch.equal(torch.isnan(kept), torch.isnan(q0)) and torch.equal(kept.nan_to_num(), q0.nan_to_num())
+
+
+@pytest.mark.parametrize("seed, err, match", [
+    (None, ValueError, "seed is required: initial states are never unseeded"),
+    ("0", TypeError, "seed must be an int or a sequence of ints, got '0'"),
+    (1.5, TypeError, "seed must be an int"),
+])
+def test_bad_seeds(seed, err, match):
+    model = full_model(tb.CartesianLattice(2, 2, 4, 1.0))
+    with pytest.raises(err, match=match):
+        model.initial_state(seed)
+
+
+# -- solver arguments --------------------------------------------------------------------
+@pytest.mark.parametrize("kw, err, match", [
+    (dict(method="newton"), ValueError, r"method must be one of \('lbfgs', 'scipy', 'batched'\), got 'newton'"),
+    (dict(gtol=-1.0), ValueError, "gtol must be a positive number, got -1.0"),
+    (dict(gtol=float("nan")), ValueError, "gtol must be a positive number"),
+    (dict(max_iter=0), ValueError, "max_iter must be a positive integer, got 0"),
+    (dict(max_iter=10.5), ValueError, "max_iter must be a positive integer"),
+    (dict(time_limit=0), ValueError, "time_limit must be positive seconds or None, got 0"),
+    (dict(time_limit=float("nan")), ValueError, "time_limit must be positive seconds"),
+    (dict(time_limit="5"), TypeError, "time_limit must be a number of seconds or None, got '5'"),
+    (dict(history_size=0), ValueError, r"history_size must be a positive integer \(the L-BFGS memory"),
+    (dict(history_size=2.5), ValueError, "history_size must be a positive integer"),
+    (dict(on_nonfinite="ignore"), ValueError, "on_nonfinite must be 'raise' or 'return', got 'ignore'"),
+    (dict(callback="print"), TypeError, "callback must be callable"),
+])
+def test_bad_solver_arguments(kw, err, match):
+    lat = tb.CartesianLattice(1, 1, 8, 1.0)
+    model = tb.Model(lat, [tb.Bending(1.0, 1.0), tb.AxialLoad(1.0)], boundary=tb.Pinned(10.0))
+    for method in ("lbfgs", "scipy", "batched") if "method" not in kw else (kw.pop("method"),):
+        with pytest.raises(err, match=match):
+            tb.minimize(model, model.initial_state(0), method=method, **kw)
+
+
+def test_bad_solver_model():
+    with pytest.raises(TypeError, match="model must be a torchbundle Model, got str"):
+        tb.minimize("model", torch.zeros(2, 1, 4, dtype=F64))
+
+
+# -- the command line ---------------------------------------------------------------------
+def make_cfg(*overrides):
+    from hydra import compose, initialize_config_dir
+
+    from torchbundle import cli
+
+    with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
+        return compose(config_name="config", overrides=list(overrides))
+
+
+@pytest.mark.parametrize("override, match", [
+    ("loads.nx=abc", "Value 'abc' of type 'str' could not be converted to Float\n    full_key: loads.nx"),
+    ("lattice.n=2.5", "Value '2.5' of type 'float' could not be converted to Integer\n    full_key: lattice.n"),
+    ("resume=maybe", "Value 'maybe' is not a valid bool"),
+    ("seed=abc", "could not be converted to Integer\n    full_key: seed"),
+    ("loads.nxx=1", "Key 'nxx' not in 'LoadsConfig'\n    full_key: loads.nxx"),
+    ("nonsense=1", "Key 'nonsense' not in 'Config'"),
+])
+def test_bad_override_type_or_unknown_key(override, match):
+    """The schema stops a wrong type or a misspelt key at compose time, naming
+    the key. (Hydra's first line says which override; the cause says why.)"""
+    from hydra.errors import ConfigCompositionException
+
+    with pytest.raises(ConfigCompositionException) as info:
+        make_cfg(override)
+    assert override.split("=")[0] in str(info.value)
+    assert match in str(info.value.__cause__)
+    if "not in" in match:
+        assert "To append to your config use +" in str(info.value)
+
+
+@pytest.mark.parametrize("overrides, err, match", [
+    (["lattice.l=0"], ValueError, "l must be >= 1, got 0"),
+    (["lattice.l=-3"], ValueError, "l must be >= 1, got -3"),
+    (["lattice.n=1"], ValueError, "n must be >= 2, got 1. A filament needs at least 2 edges"),
+    (["lattice.m=2"], ValueError, "m must be >= 3, got 2. An axisymmetric ring needs at least 3 filaments"),
+    (["lattice=cartesian", "loads.np=0", "lattice.m=0"], ValueError, "m must be >= 1, got 0"),
+    (["lattice.length=-2"], ValueError, "length must be finite and > 0, got -2.0"),
+    (["loads.nx=nan"], ValueError, r"force \(N_x\) must be finite, got nan"),
+    (["loads.nx=inf"], ValueError, r"force \(N_x\) must be finite, got inf"),
+    (["loads.np=-inf"], ValueError, r"force \(N_p\) must be finite"),
+    (["material.k=-1"], ValueError, r"k must be >= 0 \(a stiffness or penalty\)"),
+    (["material.c2=nan"], ValueError, "c2 must be finite"),
+    (["solver.method=newton"], ValueError, "method must be one of"),
+    (["solver.gtol=-1"], ValueError, "gtol must be a positive number"),
+    (["solver.max_iter=0"], ValueError, "max_iter must be a positive integer"),
+    (["solver.time_limit=-5"], ValueError, "time_limit must be positive seconds"),
+    (["solver.history_size=0"], ValueError, "history_size must be a positive integer"),
+])
+def test_bad_config_values_fail_before_solving_and_write_nothing(overrides, err, match, tmp_path):
+    """Values of the right type but outside their range stop the run before
+    the solve, with the library's message, and write no file."""
+    from torchbundle import cli
+
+    out = tmp_path / "run"
+    with pytest.raises(err, match=match):
+        cli.run(make_cfg("render=off", *overrides), outdir=out)
+    assert not out.exists() or list(out.iterdir()) == []
+
+
+def test_bad_rerun_leaves_a_complete_run_intact(tmp_path):
+    """A rerun with a bad value into a folder that holds a complete run fails
+    without touching its files."""
+    from torchbundle import cli
+
+    tiny = ["lattice.l=1", "lattice.m=3", "lattice.n=4", "lattice.length=2", "loads.np=0", "solver.gtol=1e-3",
+            "solver.time_limit=null", "render=off"]
+    cli.run(make_cfg(*tiny, "loads.nx=0.01"), outdir=tmp_path)
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()}
+    with pytest.raises(ValueError, match="must be finite"):
+        cli.run(make_cfg(*tiny, "loads.nx=nan", "resume=false"), outdir=tmp_path)
+    with pytest.raises(ValueError, match="n must be >= 2"):
+        cli.run(make_cfg(*tiny, "lattice.n=1", "resume=false"), outdir=tmp_path)
+    after = {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()}
+    assert after == before
+    assert tb.load_result(tmp_path / "result.npz").q.shape == (2, 3, 4)
+
+
+def test_bad_command_line_exits_nonzero_with_the_reason(tmp_path):
+    """Through the real entry point: an unknown key fails with Hydra's reason
+    and a hint, and nothing is written."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", HYDRA_FULL_ERROR="0")
+    p = subprocess.run([sys.executable, "-m", "torchbundle", "loads.nxx=0.1", f"hydra.run.dir={tmp_path / 'run'}"],
+                       env=env, capture_output=True, text=True, timeout=300)
+    assert p.returncode != 0
+    assert "Could not override 'loads.nxx'" in p.stderr and "Key 'nxx' not in 'LoadsConfig'" in p.stderr
+    assert "+loads.nxx" in p.stderr
+    assert not (tmp_path / "run" / "summary.json").exists() and not (tmp_path / "run" / "result.npz").exists()
+
+
+# -- result files ---------------------------------------------------------------------------
+def test_result_files_that_cannot_be_read_say_what_to_do(tmp_path, monkeypatch):
+    """tb.load_result on a truncated file and on one from a newer torchbundle:
+    a ValueError naming the problem and the fix (details: tests/test_io.py)."""
+    import torchbundle.io as tio
+
+    lat = tb.CartesianLattice(1, 1, 4, 1.0)
+    model = tb.Model(lat, [tb.Bending(1.0, 1.0)])
+    res = tb.minimize(model, model.initial_state(0))
+    path = tio.save_solve(tmp_path / "result.npz", model, res, "name: x\n")
+    good = path.read_bytes()
+    (tmp_path / "cut.npz").write_bytes(good[: len(good) // 2])
+    with pytest.raises(ValueError, match="is truncated or corrupt .* rerun the scene"):
+        tb.load_result(tmp_path / "cut.npz")
+    monkeypatch.setattr(tio, "_library_version", lambda: "99.0.0")
+    tio.save_solve(tmp_path / "new.npz", model, res, "name: x\n")
+    monkeypatch.undo()
+    with pytest.raises(ValueError, match=r"newer than this torchbundle .* Upgrade torchbundle"):
+        tb.load_result(tmp_path / "new.npz")
+    with pytest.raises(FileNotFoundError, match="no result file at"):
+        tb.load_result(tmp_path / "none.npz")
+    assert path.read_bytes() == good  # reading never writes
