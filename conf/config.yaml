@@ -16,12 +16,12 @@ dtype: float64
 
 # Stiffnesses and penalties (MODEL.md §3-4, §6).
 material:
-  b_int: 1.0
-  b_ext: 10.0
-  k: 0.01
+  b_int: 0.01
+  b_ext: 0.1
+  k: 0.07
   c1: 1.0e-3
-  c2: 1.0
-  c3: 1000.0
+  c2: 4.0
+  c3: 100.0
 
 # Loads of the default scene (MODEL.md §3): a compressed, radially pinched bundle.
 loads:

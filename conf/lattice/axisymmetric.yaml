@@ -2,6 +2,6 @@
 kind: axisymmetric
 l: 5
 m: 15
-n: 40
-length: 24.0
+n: 12
+length: 1.4
 radius: 1.0

@@ -2,7 +2,7 @@
 kind: cartesian
 l: 5
 m: 5
-n: 40
-length: 24.0
+n: 12
+length: 2.5
 width: 1.0
 height: 1.0

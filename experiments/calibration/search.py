@@ -154,9 +154,35 @@ PHASES = {
 }
 
 
+# The chosen defaults (conf/config.yaml material, conf/lattice/*.yaml).
+CHOSEN = dict(b_int=0.01, b_ext=0.1, k=0.07, c1=1e-3, c2=4.0, c3=100.0)
+CHOSEN_LATTICE = {"axisymmetric": dict(size=(5, 15), n=12, length=1.4),
+                  "cartesian": dict(size=(5, 5), n=12, length=2.5)}
+# Scenario configs that override a lattice value (conf/experiment/thesis/).
+SCENARIO_LATTICE = {"fig6_4_internal": dict(length=3.2)}
+
+
+def final(seeds, max_iter, time_limit, tag=""):
+    """Every scenario at the chosen defaults, over several seeds (the seed
+    consistency of each behaviour, thesis 8.2.2's suggestion)."""
+    groups = [("axisymmetric", AXI_SCENARIOS, "clamped_pinned"), ("cartesian", CART_SCENARIOS, "clamped_pinned"),
+              ("cartesian", ROT_SCENARIOS, "clamped")]
+    for kind, scenarios, bc in groups:
+        lat = CHOSEN_LATTICE[kind]
+        plain = {k: v for k, v in scenarios.items() if k not in SCENARIO_LATTICE}
+        batches = [(plain, {})] + [({k: scenarios[k]}, SCENARIO_LATTICE[k]) for k in scenarios if k in SCENARIO_LATTICE]
+        for scen, over in batches:
+            if not scen:
+                continue
+            length = over.get("length", lat["length"])
+            name = "final" + (f"_{tag}" if tag else "") + f"_{kind}_{bc}" + ("_" + "_".join(scen) if over else "")
+            sweep(name, kind, dict(length=[length]), scen, bc=bc, size=lat["size"], max_iter=max_iter,
+                  time_limit=time_limit, seeds=seeds, fixed=dict(CHOSEN, n=lat["n"]))
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("phase", choices=["axisymmetric", "cartesian", "rotation"])
+    p.add_argument("phase", choices=["axisymmetric", "cartesian", "rotation", "final"])
     p.add_argument("--quick", action="store_true")
     p.add_argument("--max-iter", type=int, default=3000)
     p.add_argument("--time-limit", type=float, default=None, help="seconds per batch")
@@ -168,6 +194,7 @@ def main(argv=None):
     p.add_argument("--b-int", type=float, default=None)
     p.add_argument("--b-ext", type=float, default=None)
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    p.add_argument("--size", type=int, nargs=2, default=None, help="lattice l m")
     a = p.parse_args(argv)
     torch.set_num_threads(1)
     name = a.phase + (f"_{a.tag}" if a.tag else "")
@@ -176,6 +203,8 @@ def main(argv=None):
         material["b_int"] = a.b_int
     if a.b_ext is not None:
         material["b_ext"] = a.b_ext
+    if a.phase == "final":
+        return final(a.seeds, a.max_iter, a.time_limit, tag=a.tag)
     spec = PHASES[a.phase]
     grid = dict(spec["grid"])
     for key in ("length", "k", "c3"):
@@ -184,7 +213,8 @@ def main(argv=None):
     if a.quick:
         grid = {key: v[:1] for key, v in grid.items()}
     fixed = dict(material, n=a.n or spec["n"], **spec.get("fixed", {}))
-    sweep(name, spec["kind"], grid, spec["scenarios"], bc=spec["bc"], size=spec["size"], max_iter=a.max_iter,
+    size = tuple(a.size) if a.size else spec["size"]
+    sweep(name, spec["kind"], grid, spec["scenarios"], bc=spec["bc"], size=size, max_iter=a.max_iter,
           time_limit=a.time_limit, seeds=a.seeds, fixed=fixed)
 
 

@@ -1,0 +1,12 @@
+# @package _global_
+# Thesis Figure 6.1: a pinched Cartesian bundle, Nx=0, Ny=Nz=0.0625.
+defaults:
+  - override /lattice: cartesian
+  - override /bc: clamped_pinned
+
+name: fig6_1_pinched
+loads:
+  nx: 0.0
+  ny: 0.0625
+  nz: 0.0625
+  np: 0.0

@@ -1,0 +1,12 @@
+# @package _global_
+# Thesis Figure 6.5: breakthrough buckling, Nx=0.5, Ny=Nz=0.00625.
+defaults:
+  - override /lattice: cartesian
+  - override /bc: clamped_pinned
+
+name: fig6_5_breakthrough
+loads:
+  nx: 0.5
+  ny: 0.00625
+  nz: 0.00625
+  np: 0.0

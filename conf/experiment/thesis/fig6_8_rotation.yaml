@@ -1,0 +1,12 @@
+# @package _global_
+# Thesis Figure 6.8: rotation load Nrot=0.0125 with clamped ends and no pinned
+# condition (thesis 6.2), so the far end can turn.
+defaults:
+  - override /lattice: cartesian
+  - override /bc: clamped
+
+name: fig6_8_rotation
+loads:
+  nx: 0.0
+  np: 0.0
+  nrot: 0.0125

@@ -1,0 +1,12 @@
+# @package _global_
+# Thesis Figure 6.9: rotation load Nrot=0.01875 with clamped ends and no pinned
+# condition (thesis 6.2), so the far end can turn.
+defaults:
+  - override /lattice: cartesian
+  - override /bc: clamped
+
+name: fig6_9_rotation
+loads:
+  nx: 0.0
+  np: 0.0
+  nrot: 0.01875

@@ -1,0 +1,10 @@
+# @package _global_
+# Thesis Figure 8.7: breakthrough buckling, Nx=0.7, Np=0.1.
+defaults:
+  - override /lattice: axisymmetric
+  - override /bc: clamped_pinned
+
+name: fig8_7_breakthrough
+loads:
+  nx: 0.7
+  np: 0.1
