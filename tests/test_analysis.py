@@ -122,15 +122,20 @@ def test_breakthrough_spoke_axisymmetric(asm):
     spoke = [i * asm.m + j for i in range(asm.l)]
     x = asm.reference_positions().clone()
     for f in spoke[:-1]:
-        x[f, :, 1:] += 0.05 * bump[:, None] * er[f]
+        x[f, :, 1:] += 0.2 * bump[:, None] * er[f]
     assert not bool(M.breakthrough(x, asm))  # the outer filament of the spoke has not moved out
-    x[spoke[-1], :, 1:] += 0.05 * bump[:, None] * er[spoke[-1]]
+    x[spoke[-1], :, 1:] += 0.2 * bump[:, None] * er[spoke[-1]]
     lines = M.breakthrough_lines(x, asm)
     assert lines.tolist() == [i == j for i in range(asm.m)]
     assert classify_positions(asm, x).label == "breakthrough"
     assert classify_positions(asm, x).measures[0]["breakthrough_lines"] == [j]
-    # a margin larger than the excess turns it off
-    assert not bool(M.breakthrough(x, asm, margin=0.1))
+    # a margin (in lattice spacings, here 0.5) larger than the mean excess 0.2·(2/π)·n/(n+1) turns it off
+    assert bool(M.breakthrough(x, asm, margin=0.2)) and not bool(M.breakthrough(x, asm, margin=0.3))
+    # uniform swelling meets the literal criterion on every spoke, but is not localised: not breakthrough
+    swell = nodes(asm, lambda k, p0: (1 + 0.3 * torch.sin(math.pi * k / n)) * p0)
+    assert bool(M.breakthrough_lines(swell, asm).all())
+    c = classify_positions(asm, swell)
+    assert c.label != "breakthrough" and c.measures[0]["breakthrough_lines_literal"] == asm.m
 
 
 def test_breakthrough_cartesian_half_column():
@@ -233,7 +238,10 @@ def test_cli_summary_carries_label_and_measures(tmp_path):
     with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
         cfg = compose(config_name="config", overrides=[
             "lattice.l=2", "lattice.m=4", "lattice.n=6", "lattice.length=4", "loads.nx=0.0", "loads.np=0.3",
-            "solver.gtol=1e-5", "solver.time_limit=null", "render=off", f"outdir={tmp_path}"])
+            "solver.gtol=1e-5", "solver.time_limit=null", "render=off", f"outdir={tmp_path}",
+            # a fixed material, so the test does not follow the calibrated defaults
+            "material.b_int=1.0", "material.b_ext=10.0", "material.k=0.01", "material.c1=1e-3", "material.c2=1.0",
+            "material.c3=1000.0", "bc=clamped_pinned", "bc.clamp=penalty"])
     s = cli.run(cfg)
     on_disk = json.loads((tmp_path / "summary.json").read_text())
     assert s["label"] == on_disk["label"] == "pinched"

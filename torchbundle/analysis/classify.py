@@ -4,7 +4,11 @@ Labels, checked in this order (the first that applies wins):
 
 ``breakthrough``
     Some spoke of filaments breaks through the boundary (thesis 8.2.2,
-    :func:`~torchbundle.analysis.measures.breakthrough`).
+    :func:`~torchbundle.analysis.measures.breakthrough`), and the breakthrough
+    is localised (the thesis's "localised external filament buckling", 6.1.2):
+    at most a fraction ``breakthrough_fraction`` of the spokes. A bundle that
+    swells uniformly (the non-overlap penalty ``C1 exp(-C2 u)`` pushes an
+    unloaded bundle outward) meets the literal criterion on every spoke.
 ``torsional_buckling``
     Interior filaments are buckled (below) and most of them buckle in the
     tangential direction (thesis 8.2.1). ``alternating`` says whether
@@ -59,9 +63,11 @@ class Thresholds:
             displacement over the layers (:func:`~torchbundle.analysis.measures.pinch_depth`)
             is at least this (default 0.01, i.e. 1% of the radius / half width).
         breakthrough_margin: a spoke breaks through when every filament's mean
-            radius exceeds its reference by this relative margin (default
-            1e-3; 0 is the thesis's literal ``>``, which rounding noise of an
-            undeformed state can meet).
+            radius exceeds its reference by this many lattice spacings
+            (default 0.1; 0 is the thesis's literal ``>``, which the residual
+            deformation of a solve to gtol can meet).
+        breakthrough_fraction: the largest fraction of the spokes that may
+            break through for the label ``breakthrough`` (default 0.5).
         handedness: a ring has a handedness when its mean tangential
             deflection exceeds ``handedness · L`` (default 1e-4).
     """
@@ -71,7 +77,8 @@ class Thresholds:
     tangential: float = 0.6
     rotation: float = 0.02
     pinch: float = 0.01
-    breakthrough_margin: float = 1e-3
+    breakthrough_margin: float = 0.1
+    breakthrough_fraction: float = 0.5
     handedness: float = 1e-4
 
     def __post_init__(self):
@@ -177,6 +184,7 @@ def classify_positions(lattice, x: torch.Tensor, thresholds: Thresholds | None =
         ring_t = M.ring_tangential(x, lat)                   # (S, R)
         hand = torch.where(ring_t.abs() > th.handedness * L, torch.sign(ring_t), torch.zeros_like(ring_t))
         lines = M.breakthrough_lines(x, lat, th.breakthrough_margin)  # (S, J)
+        lit = M.breakthrough_lines(x, lat, 0.0)  # the thesis's word-for-word criterion
         rho_bar = M.mean_radius(x, lat)
         rho0 = M.reference_radius(lat)
     interior = ~lat.boundary
@@ -188,7 +196,8 @@ def classify_positions(lattice, x: torch.Tensor, thresholds: Thresholds | None =
         buckled = interior & ((na[s] > th.buckle * L) | (short[s] > th.shortening))
         nb = int(buckled.sum())
         tang = (code[s][buckled].abs() == 2).sum().item() / nb if nb else 0.0
-        bt = bool(lines[s].any()) if lines.shape[-1] else False
+        nl = int(lines[s].sum()) if lines.shape[-1] else 0
+        bt = 0 < nl <= th.breakthrough_fraction * lines.shape[-1]
         signs = [int(v) for v in hand[s].tolist()]
         alt = _alternating(signs[:outer_ring]) if outer_ring > 0 else False
         if bt:
@@ -208,6 +217,8 @@ def classify_positions(lattice, x: torch.Tensor, thresholds: Thresholds | None =
         meas.append({
             "end_shortening_mean": float(short[s].mean()),
             "end_shortening_max": float(short[s].max()),
+            # end node behind the base plane: folded back, a collapse rather than a buckle
+            "folded_fraction": float((short[s] > 1).to(torch.float64).mean()),
             "max_deflection": float(maxdef[s].max()),
             "max_deflection_interior": float(maxdef[s][interior].max()),
             "max_nonaffine_deflection_interior": float(na[s][interior].max()),
@@ -220,6 +231,7 @@ def classify_positions(lattice, x: torch.Tensor, thresholds: Thresholds | None =
             "ring_tangential": [float(v) for v in ring_t[s].tolist()],
             "ring_handedness": signs,
             "breakthrough_lines": [int(i) for i in torch.nonzero(lines[s]).flatten().tolist()],
+            "breakthrough_lines_literal": int(lit[s].sum()) if lit.shape[-1] else 0,
             "mean_radius_excess_max": float(((rho_bar[s] - rho0) / torch.where(rho0 > 0, rho0, torch.ones_like(rho0)))
                                             [rho0 > 0].max()) if bool((rho0 > 0).any()) else 0.0,
         })

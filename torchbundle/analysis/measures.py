@@ -228,8 +228,9 @@ def breakthrough_lines(x: torch.Tensor, lattice: Lattice, margin: float = 0.0) -
 
     Axisymmetric (thesis 8.2.2): line ``j`` is the spoke of filaments
     ``(i, j)``, ``i = 1..l``; it breaks through when every one of them has
-    ``ρ̄[f] > ρ0[f] (1 + margin)`` (:func:`mean_radius`). ``margin = 0`` is
-    the thesis's definition word for word.
+    ``ρ̄[f] > ρ0[f] + margin · h`` (:func:`mean_radius`; ``h`` the lattice
+    spacing, :func:`spacing`). ``margin = 0`` is the thesis's definition word
+    for word.
 
     Cartesian (the analogue, defined here): the "radius" is the signed
     distance from the mid-plane along a face's outward normal, and a spoke is
@@ -237,9 +238,8 @@ def breakthrough_lines(x: torch.Tensor, lattice: Lattice, margin: float = 0.0) -
     the four faces (order: top, bottom, right, left) and each line crossing it
     (a column ``j`` for top/bottom, a row ``i`` for right/left), the filaments
     of that line with ``s0 = n̂·p0 >= 0`` must all have mean
-    ``s̄ = mean_k n̂·(p0[f] + d'[f,k]) > s0 + margin · h`` (``h`` the half
-    extent, ``H/2`` or ``W/2``): the whole half-column bulges out through the
-    face. ``d'`` is the non-affine deflection (:func:`nonaffine_deflection`):
+    ``s̄ = mean_k n̂·(p0[f] + d'[f,k]) > s0 + margin · h``: the whole
+    half-column bulges out through the face. ``d'`` is the non-affine deflection (:func:`nonaffine_deflection`):
     unlike a circle, a rectangle's faces move under a rigid rotation or a
     uniform shear, which are not breakthrough.
     ``J = 2 m + 2 l``. A direction with one filament has no faces (no lines).
@@ -249,7 +249,7 @@ def breakthrough_lines(x: torch.Tensor, lattice: Lattice, margin: float = 0.0) -
     x = _check(x, lattice)
     batch = x.shape[:-3]
     if lattice.kind == "axisymmetric":
-        out = mean_radius(x, lattice) > reference_radius(lattice) * (1 + margin)  # (..., F)
+        out = mean_radius(x, lattice) > reference_radius(lattice) + margin * spacing(lattice)  # (..., F)
         l, m = lattice.l, lattice.m
         return out.reshape(batch + (l, m)).all(-2)
     if lattice.kind != "cartesian":
@@ -259,14 +259,15 @@ def breakthrough_lines(x: torch.Tensor, lattice: Lattice, margin: float = 0.0) -
     i, j = lattice.ij[:, 0], lattice.ij[:, 1]
     lines = []
     faces = []
+    h = spacing(lattice)
     if lattice.l > 1:
-        faces += [(1, 1.0, j, lattice.m, lattice.height / 2), (1, -1.0, j, lattice.m, lattice.height / 2)]
+        faces += [(1, 1.0, j, lattice.m), (1, -1.0, j, lattice.m)]
     if lattice.m > 1:
-        faces += [(0, 1.0, i, lattice.l, lattice.width / 2), (0, -1.0, i, lattice.l, lattice.width / 2)]
-    for c, sgn, line_of, count, half in faces:
+        faces += [(0, 1.0, i, lattice.l), (0, -1.0, i, lattice.l)]
+    for c, sgn, line_of, count in faces:
         s = sgn * p[..., c].mean(-1)  # (..., F)
         s0 = sgn * p0[:, c]
-        ok = (s > s0 + margin * half) | (s0 < -1e-12)  # filaments on the far half do not count
+        ok = (s > s0 + margin * h) | (s0 < -1e-12)  # filaments on the far half do not count
         for ln in range(count):
             lines.append(ok[..., line_of == ln].all(-1))
     if not lines:
