@@ -31,6 +31,10 @@ class _CompiledEnergy:
         if self.owner != id(model) or self.fn is None:
             self.fn = torch.compile(model._energy_eager, **self.options)
             self.owner = id(model)
+        if type(q) is not torch.Tensor:
+            # An nn.Parameter (torch.optim.LBFGS) would fail the graph's type guard
+            # and recompile; a view of it is a plain tensor with the same autograd.
+            q = q.view_as(q)
         return self.fn(q)
 
     def __deepcopy__(self, memo):
