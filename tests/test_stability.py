@@ -143,14 +143,19 @@ def test_solve_recovers_from_a_near_fold_start(method, dtype):
     assert model.positions(res.q)[0, -1, 0].item() == pytest.approx(1.0, abs=1e-5)
 
 
-@pytest.mark.parametrize("method", ["scipy", "batched"])
-def test_solve_recovers_from_a_fold_within_1e6(method):
-    """Folded to 1e-6 rad from π: (1-p)/(1+p) = 4e12, gradient 1e17 at the start."""
+@pytest.mark.parametrize("method", ["lbfgs", "scipy", "batched"])
+@pytest.mark.parametrize("dtype", [F64, F32])
+def test_solve_recovers_from_a_fold_within_1e6(method, dtype):
+    """Folded to 1e-6 rad from π: (1-p)/(1+p) = 4e12 (float32: 2e30 at the
+    clamp), gradient 1e17 at the start. torch's L-BFGS used to stall at
+    E = 55.8 (a curvature pair from the first step left it taking steps too
+    small to count) and SciPy in float32 at E = 26.5; both now restart from
+    their best state with an empty memory and converge."""
     probe = FoldProbe()
-    model = rod(8, load=-1.0, boundary=tb.Pinned(10.0), extra=[probe])
-    q0 = torch.zeros(2, 1, 8, dtype=F64)
+    model = rod(8, load=-1.0, boundary=tb.Pinned(10.0), dtype=dtype, extra=[probe])
+    q0 = torch.zeros(2, 1, 8, dtype=dtype)
     q0[0, 0, 4:] = math.pi - 1e-6
-    res = tb.minimize(model, q0, method=method, gtol=1e-6)
+    res = tb.minimize(model, q0, method=method, gtol=1e-6 if dtype == F64 else 1e-3)
     assert probe.seen[0] > 1e12
     assert bool(res.converged), res
     assert res.energy.item() == pytest.approx(-1.0, abs=1e-6)

@@ -294,14 +294,18 @@ def _torch_lbfgs(model, q0, *, gtol, max_iter, time_limit, history_size, callbac
     param = torch.nn.Parameter(q0.detach().clone())
     # torch's own tolerances are disabled (its test is max-abs, MODEL.md §5
     # asks for RMS): convergence, stalls and time limits are caught in the closure.
-    opt = torch.optim.LBFGS([param], lr=1, max_iter=max_iter, max_eval=3 * max_iter + 25, tolerance_grad=0.0,
-                            tolerance_change=0.0, history_size=history_size, line_search_fn="strong_wolfe")
+    def make_opt(iters):
+        return torch.optim.LBFGS([param], lr=1, max_iter=iters, max_eval=3 * iters + 25, tolerance_grad=0.0,
+                                 tolerance_change=0.0, history_size=history_size, line_search_fn="strong_wolfe")
+
+    opt = make_opt(max_iter)
     history: list = []
     huge = torch.tensor(torch.finfo(param.dtype).max / 4, dtype=param.dtype)
     stall = {"best": math.inf, "since": 0}
+    before = {"iters": 0}  # iterations of earlier runs, before a restart
 
     def n_iter():
-        return opt.state[param].get("n_iter", 0) if param in opt.state else 0
+        return before["iters"] + (opt.state[param].get("n_iter", 0) if param in opt.state else 0)
 
     def closure():
         opt.zero_grad()
@@ -332,15 +336,29 @@ def _torch_lbfgs(model, q0, *, gtol, max_iter, time_limit, history_size, callbac
         return e
 
     converged = False
-    try:
-        opt.step(closure)
-        message = (f"reached max_iter={max_iter} (gradient RMS above gtol)" if n_iter() >= max_iter
-                   else "stopped: the line search could make no progress (gradient RMS above gtol)")
-    except _Converged:
-        converged = not tracker.timed_out
-        message = "converged: gradient RMS <= gtol" if converged else f"reached time_limit={time_limit}s"
-    except _Stalled:
-        message = "stopped: no decrease in 100 evaluations (gradient RMS above gtol)"
+    for restart in range(3):
+        e_start = tracker.best_e
+        try:
+            opt.step(closure)
+            message = (f"reached max_iter={max_iter} (gradient RMS above gtol)" if n_iter() >= max_iter
+                       else "stopped: the line search could make no progress (gradient RMS above gtol)")
+        except _Converged:
+            converged = not tracker.timed_out
+            message = "converged: gradient RMS <= gtol" if converged else f"reached time_limit={time_limit}s"
+            break
+        except _Stalled:
+            message = "stopped: no decrease in 100 evaluations (gradient RMS above gtol)"
+        # A curvature pair from where the gradient was huge (a start near a
+        # fold: 1e17) leaves torch's L-BFGS taking steps too small to lower the
+        # energy. Restart from the best state with an empty memory, while that helps.
+        if (tracker.best_q is None or tracker.blocked or n_iter() >= max_iter or restart == 2
+                or not tracker.best_e < e_start):
+            break
+        before["iters"] = n_iter()
+        with torch.no_grad():
+            param.copy_(tracker.best_q)
+        opt = make_opt(max_iter - before["iters"])
+        stall["best"], stall["since"] = tracker.best_e, 0
     if tracker.best_q is not None:
         history.append(tracker.best_e)
     return _finish(model, tracker, q0, converged, n_iter(), t0, message, "lbfgs", history, on_nonfinite,
@@ -376,15 +394,24 @@ def _scipy(model, q0, *, gtol, max_iter, time_limit, history_size, callback, on_
                                    tracker.evals))
 
     converged, message = False, ""
-    try:
-        out = scipy.optimize.minimize(tracked, q0.detach().cpu().numpy().astype(np.float64).ravel(), jac=True,
-                                      method="L-BFGS-B", callback=cb,
-                                      options=dict(maxiter=max_iter, maxfun=max(50 * max_iter, 15000), maxcor=history_size,
-                                                   gtol=0.0, ftol=0.0))
-        message = f"scipy stopped before gtol: {out.message}"
-    except _Converged:
-        converged = not tracker.timed_out
-        message = "converged: gradient RMS <= gtol" if converged else f"reached time_limit={time_limit}s"
+    x0 = q0.detach().cpu().numpy().astype(np.float64).ravel()
+    for restart in range(3):
+        e_start = tracker.best_e
+        try:
+            out = scipy.optimize.minimize(tracked, x0, jac=True, method="L-BFGS-B", callback=cb,
+                                          options=dict(maxiter=max_iter - it[0], maxfun=max(50 * max_iter, 15000),
+                                                       maxcor=history_size, gtol=0.0, ftol=0.0))
+            message = f"scipy stopped before gtol: {out.message}"
+        except _Converged:
+            converged = not tracker.timed_out
+            message = "converged: gradient RMS <= gtol" if converged else f"reached time_limit={time_limit}s"
+            break
+        # As for torch's L-BFGS: an early stop after progress (a float32 energy
+        # that stopped changing, a start near a fold) gets a fresh memory.
+        if (tracker.best_q is None or tracker.blocked or it[0] >= max_iter or restart == 2
+                or not tracker.best_e < e_start):
+            break
+        x0 = tracker.best_q.detach().cpu().numpy().astype(np.float64).ravel()
     return _finish(model, tracker, q0, converged, it[0], t0, message, "scipy", history, on_nonfinite,
                    hit_max_iter=it[0] >= max_iter)
 
