@@ -790,3 +790,38 @@ def test_triangulated_energies_invariant_under_any_rotation(seed, count, beta, n
         assume(False)
     q = random_angles(a.state_shape, seed % 1000, amplitude)
     assert_same_energies(a.energies(q), b.energies(rotate_state(q, beta)))
+
+
+@pytest.mark.slow
+def test_ctrl_c_in_a_real_multirun_sweep(tmp_path):
+    """SIGINT to ``python -m torchbundle -m ...`` while its second scene solves
+    (each scene runs into a 3 s time limit): the finished scenes stay
+    complete on disk, nothing partial is left, and rerunning the same
+    command skips exactly those scenes and finishes the rest."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", HYDRA_FULL_ERROR="0")
+    sweep = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "torchbundle", "-m", "lattice.l=2", "lattice.m=6", "lattice.n=20", "render=off",
+           "solver.gtol=1e-12", "solver.time_limit=3", "loads.nx=0.0,0.01,0.02", f"hydra.sweep.dir={sweep}"]
+    p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.time() + 240
+    while time.time() < deadline and not list(sweep.rglob("summary.json")):
+        time.sleep(0.05)
+    time.sleep(1.0)  # into the second scene's solve
+    p.send_signal(signal.SIGINT)
+    out, _ = p.communicate(timeout=120)
+    assert p.returncode != 0, out[-2000:]
+    done = sorted(s.parent for s in sweep.rglob("summary.json"))
+    assert 1 <= len(done) < 3, out[-2000:]
+    for d in done:
+        assert tb.load_result(d / "result.npz").q.shape == (2, 12, 20)
+    assert leftovers(sweep) == []
+    again = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    log = again.stdout + again.stderr
+    assert log.count("skipping") == len(done) and log.count("done:") == 3 - len(done), log[-3000:]
+    assert len(list(sweep.rglob("summary.json"))) == 3
