@@ -30,7 +30,8 @@ DEFAULTS = dict(l=5, m=15, n=40, length=24.0, radius=1.0, b_int=1.0, b_ext=10.0,
 
 
 def scene_defaults() -> dict:
-    """DEFAULTS with the values of conf/config.yaml and conf/lattice/axisymmetric.yaml, where present."""
+    """DEFAULTS with the material, Np, length and radius of conf/config.yaml and
+    conf/lattice/axisymmetric.yaml, where present (the calibrated defaults)."""
     out = dict(DEFAULTS)
     try:
         import yaml
@@ -42,9 +43,8 @@ def scene_defaults() -> dict:
         for key in ("np",):
             if key in cfg.get("loads", {}):
                 out[key] = float(cfg["loads"][key])
+        # The benchmarks' shape is the task's (5 x 15, n = 40), not conf's resolution.
         lat = yaml.safe_load((ROOT / "conf" / "lattice" / "axisymmetric.yaml").read_text())
-        for key in ("l", "m", "n"):
-            out[key] = int(lat.get(key, out[key]))
         for key in ("length", "radius"):
             out[key] = float(lat.get(key, out[key]))
     except (OSError, ImportError, AttributeError, TypeError):

@@ -1,14 +1,16 @@
 """Task 3: a thesis-sized sweep. 80 scenes of the axisymmetric 5×15 bundle,
-n = 40 (Nx in [0.1, 0.8] × 4 seeds, Np from conf/, clamped + pinned), each
-solved to a gradient RMS of 1e-5 by SciPy's trust-krylov (Newton-Krylov with
-autograd Hessian-vector products, :func:`torchbundle.scipy_hessp`), two
-worker processes of one thread each on the 2-core machine.
+n = 40 (Nx in [0.1, 0.8] × 4 seeds; material, Np, L and radius from conf/,
+clamped + pinned), each solved to a gradient RMS of 1e-5. Two worker
+processes of one thread each (the machine has 2 cores), each solving its 40
+scenes as one batch with the batched L-BFGS.
 
-L-BFGS is not used here: on this scene (C3 = 1000 against K = 0.01) it is
-still at a gradient RMS of ~2e-2 after 4,000 iterations (MODEL.md §6 saw the
-same), while the Newton-Krylov solve converges in 10-300 iterations.
+``--method newton-krylov`` solves scene by scene with SciPy's trust-krylov
+and autograd Hessian-vector products instead: on the calibrated scene it is
+slower than L-BFGS (about 800 products for Nx = 0.1), but on the stiffer
+MODEL.md §6 probe (C3 = 1000, L = 24) L-BFGS stalls near a gradient RMS of
+2e-2 after 4,000 iterations, where trust-krylov converges in 10-300 iterations.
 
-    python experiments/benchmarks/sweep.py [--quick] [--workers 2] [--budget 570] [--cap 25]
+    python experiments/benchmarks/sweep.py [--quick] [--workers 2] [--budget 570] [--method batched]
 """
 from __future__ import annotations
 
@@ -71,39 +73,53 @@ def newton_krylov(model: tb.Model, q0: torch.Tensor, gtol: float = GTOL, deadlin
                 message=message)
 
 
-def _scene(args) -> dict:
-    nx, seed, deadline, cap = args
+def _batch(args) -> list[dict]:
+    """One worker: its scenes as one batch (per-scene Nx and seed), batched L-BFGS."""
+    scenes, deadline, method = args
     torch.set_num_threads(1)
+    nx = torch.tensor([a for a, _ in scenes], dtype=torch.float64)
     model = thesis_model(nx=nx, every_term=False)
-    q0 = model.initial_state(seed)
-    r = newton_krylov(model, q0, deadline=min(deadline, time.time() + cap))
-    x = model.positions(torch.as_tensor(r.pop("q")))
-    r.update(nx=nx, seed=seed, shortening=float(1 - (x[:, -1, 0] - x[:, 0, 0]).mean() / model.lattice.length))
-    return r
+    q0 = model.initial_state([s for _, s in scenes])
+    t0 = time.perf_counter()
+    if method == "newton-krylov":
+        res = [newton_krylov(model.select(i), q0[i], deadline=deadline) for i in range(len(scenes))]
+        q = torch.stack([torch.as_tensor(r["q"]) for r in res])
+        info = [dict(converged=r["converged"], grad_rms=r["grad_rms"], energy=r["energy"],
+                     iterations=r["evaluations"]) for r in res]
+    else:
+        r = tb.minimize(model, q0, method="batched", gtol=GTOL, max_iter=20000,
+                        time_limit=max(deadline - time.time(), 1.0), on_nonfinite="return")
+        q = r.q
+        info = [dict(converged=bool(r.converged[i]), grad_rms=float(r.grad_rms[i]), energy=float(r.energy[i]),
+                     iterations=int(r.iterations[i])) for i in range(len(scenes))]
+    wall = time.perf_counter() - t0
+    with torch.no_grad():
+        x = model.positions(q)
+    short = 1 - (x[..., -1, 0] - x[..., 0, 0]).mean(-1) / model.lattice.length
+    return [dict(nx=a, seed=s, shortening=float(short[i]), batch_wall_s=wall, **info[i])
+            for i, (a, s) in enumerate(scenes)]
 
 
-def main(quick: bool = False, workers: int = 2, budget: float = 570.0, cap: float = 25.0) -> dict:
+def main(quick: bool = False, workers: int = 2, budget: float = 570.0, method: str = "batched") -> dict:
     nxs = np.linspace(0.1, 0.8, 2 if quick else 20)
     seeds = range(2 if quick else 4)
+    scenes = [(float(a), s) for a in nxs for s in seeds]
     t0 = time.perf_counter()
     deadline = time.time() + budget
-    # Smallest loads first: those converge in seconds; the large loads collapse the
-    # bundle (MODEL.md §6) and take minutes, so each scene has at most `cap` seconds.
-    tasks = sorted(((float(nx), s, deadline, cap) for nx in nxs for s in seeds), key=lambda a: a[0])
+    # Interleaved, so each worker's batch spans the whole load range.
+    parts = [(scenes[w::workers], deadline, method) for w in range(workers)]
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork")) as pool:
-        rows = list(pool.map(_scene, tasks))
+        rows = [r for part in pool.map(_batch, parts) for r in part]
     wall = time.perf_counter() - t0
     rows.sort(key=lambda r: (r["nx"], r["seed"]))
     conv = sum(r["converged"] for r in rows) / len(rows)
     out = dict(rows=rows, wall_s=wall, scenes=len(rows), fraction_converged=conv, workers=workers, budget_s=budget,
-               cap_per_scene_s=cap,
-               gtol=GTOL, scene=common.scene_defaults(), solver="scipy trust-krylov + autograd Hessian-vector products")
+               gtol=GTOL, scene=common.scene_defaults(), solver=method)
     save("sweep", out)
-    print(f"## Sweep: {len(rows)} scenes (5x15, n=40), {workers} workers: {wall:.1f} s wall, "
-          f"{conv:.0%} converged to gradient RMS <= {GTOL:g}")
-    print(table(rows, ["nx", "seed", "converged", "grad_rms", "energy", "shortening", "evaluations",
-                       "hessian_products", "wall_s"],
-                {"nx": ".3f", "grad_rms": ".2e", "energy": ".6g", "shortening": ".4f", "wall_s": ".1f"}))
+    print(f"## Sweep: {len(rows)} scenes (5x15, n=40), {method}, {workers} workers x {len(parts[0][0])} scenes: "
+          f"{wall:.1f} s wall, {conv:.0%} converged to gradient RMS <= {GTOL:g}")
+    print(table(rows, ["nx", "seed", "converged", "grad_rms", "energy", "shortening", "iterations"],
+                {"nx": ".3f", "grad_rms": ".2e", "energy": ".6g", "shortening": ".4f"}))
     return out
 
 
@@ -112,6 +128,6 @@ if __name__ == "__main__":
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--budget", type=float, default=570.0, help="seconds before unfinished scenes are stopped")
-    ap.add_argument("--cap", type=float, default=25.0, help="seconds at most for one scene")
+    ap.add_argument("--method", choices=["batched", "newton-krylov"], default="batched")
     a = ap.parse_args()
-    main(a.quick, a.workers, a.budget, a.cap)
+    main(a.quick, a.workers, a.budget, a.method)
