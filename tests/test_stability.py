@@ -314,6 +314,14 @@ def test_boundary_filament_through_the_axis():
         qd = q.clone()
         qd[0, 0, 0] += d
         assert model.energy(qd).item() == pytest.approx(e.item(), abs=1e-5)
+    # the analysis measures that use ρ: finite value and gradient there too
+    from torchbundle.analysis import measures
+
+    for measure in (measures.mean_radius, measures.pinch_profile):
+        qq = q.clone().requires_grad_(True)
+        v = measure(tb.positions(tb.tangents(qq), lat.base, lat.r), lat).sum()
+        (g,) = torch.autograd.grad(v, qq)
+        assert torch.isfinite(v) and torch.isfinite(g).all(), measure.__name__
 
 
 # ---------------------------------------------------------------------------
