@@ -833,3 +833,18 @@ def test_ctrl_c_in_a_real_multirun_sweep(tmp_path):
     log = again.stdout + again.stderr
     assert log.count("skipping") == len(done) and log.count("done:") == 3 - len(done), log[-3000:]
     assert len(list(sweep.rglob("summary.json"))) == 3
+
+
+def test_same_config_same_bits_through_the_command_line(tmp_path):
+    """Two runs of one config into two folders: q, the nodes and every energy
+    in result.npz are bitwise identical."""
+    from torchbundle import cli
+
+    cfg = make_cfg(*TINY, "loads.nx=0.01", "seed=3")
+    cli.run(cfg, outdir=tmp_path / "a")
+    cli.run(cfg, outdir=tmp_path / "b")
+    a, b = tb.load_result(tmp_path / "a" / "result.npz"), tb.load_result(tmp_path / "b" / "result.npz")
+    assert np.array_equal(a.q, b.q) and np.array_equal(a.positions, b.positions)
+    assert a.energies.keys() == b.energies.keys()
+    assert all(np.array_equal(a.energies[k], b.energies[k]) for k in a.energies)
+    assert int(a.iterations) == int(b.iterations) and a.evaluations == b.evaluations
