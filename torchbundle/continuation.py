@@ -125,7 +125,8 @@ def _node_change(model: Model, q1: torch.Tensor, q0: torch.Tensor) -> torch.Tens
 def continuation(build: Callable[[float], Model], loads: Sequence[float], q0: torch.Tensor, *, down: bool = False,
                  method: str = "lbfgs", gtol: float = 1e-5, max_iter: int = 10000, time_limit: float | None = None,
                  eigs: int = 1, eig_method: str = "auto", escape: bool = True, escape_tol: float = 1e-6,
-                 kick: float = 0.05, jump: float = 0.1, hysteresis_tol: float = 0.01, thresholds: Thresholds | None = None,
+                 kick: float = 0.05, jump: float = 0.1, hysteresis_tol: float = 0.01,
+                 thresholds: Thresholds | None = None,
                  callback: Callable[[Step], None] | None = None) -> ContinuationResult:
     """Solve ``build(load)`` for each load in turn, each from the previous minimum.
 
@@ -174,7 +175,8 @@ def continuation(build: Callable[[float], Model], loads: Sequence[float], q0: to
         raise TypeError(f"build must be a callable load -> Model, got {type(build).__name__}")
     if isinstance(eigs, bool) or not isinstance(eigs, int) or eigs < 0:
         raise ValueError(f"eigs must be a non-negative integer, got {eigs!r}")
-    for name, v in (("jump", jump), ("hysteresis_tol", hysteresis_tol), ("kick", kick), ("escape_tol", escape_tol)):
+    for name, v in (("jump", jump), ("hysteresis_tol", hysteresis_tol), ("kick", kick),
+                    ("escape_tol", escape_tol)):
         if not (isinstance(v, (int, float)) and v > 0):
             raise ValueError(f"{name} must be a positive number, got {v!r}")
     if not isinstance(q0, torch.Tensor):

@@ -12,7 +12,8 @@ from .measures import (breakthrough, breakthrough_lines, buckling_direction, def
                        handedness, max_deflection, mean_radius, nonaffine_deflection, pinch_depth, pinch_profile,
                        radial_tangential, reference_radius, ring_index, twist_profile)
 
-__all__ = ["measures", "LABELS", "Classification", "Thresholds", "classify", "classify_positions", "breakthrough", "breakthrough_lines",
+__all__ = ["measures", "LABELS", "Classification", "Thresholds", "classify", "classify_positions", "breakthrough",
+           "breakthrough_lines",
            "buckling_direction", "deflection", "end_shortening", "global_twist", "handedness", "max_deflection",
            "mean_radius", "nonaffine_deflection", "pinch_depth", "pinch_profile", "radial_tangential",
            "reference_radius", "ring_index", "twist_profile"]

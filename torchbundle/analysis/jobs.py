@@ -144,7 +144,8 @@ def euler_validation(cfg, outdir: Path) -> dict:
         "load_response": plots.load_response(
             outdir / "euler_load_response.png", path.loads("up"), path.series("end_shortening_mean"),
             path.series("max_deflection"),
-            down=(path.loads("down"), path.series("end_shortening_mean", "down"), path.series("max_deflection", "down")),
+            down=(path.loads("down"), path.series("end_shortening_mean", "down"),
+                  path.series("max_deflection", "down")),
             critical=pcr_n, title=f"pinned filament, n = {n}: continuation up and down"),
         "eigenvalues": plots.eigenvalues_vs_load(
             outdir / "euler_eigenvalues.png", path.loads("up"), [s.eigenvalues for s in path.up], critical=pcr_n,
@@ -187,8 +188,8 @@ def breakthrough_np02(cfg, outdir: Path) -> dict:
     from ..lattice import AxisymmetricLattice
     from . import plots
 
-    p = _params(cfg, {"n": 20, "np": 0.2, "loads": [0.4, 0.5, 0.55, 0.6, 0.65, 0.7, 0.8], "seeds": [0, 1, 2, 3],
-                      "level": 0.5, "gtol": 1e-5, "max_iter": 3000, "time_limit": 60.0, "path": True,
+    p = _params(cfg, {"n": 20, "np": 0.2, "loads": [0.4, 0.5, 0.6, 0.7, 0.8], "seeds": [0, 1, 2, 3],
+                      "level": 0.5, "gtol": 1e-5, "max_iter": 3000, "time_limit": 30.0, "path": True,
                       "animate": True})
     outdir = Path(outdir)
     lat_cfg = OmegaConf.to_container(cfg.lattice, resolve=True)
@@ -272,7 +273,9 @@ def phase_diagram_asm(cfg, outdir: Path) -> dict:
     shape = gx.shape
     labels = [cls.labels[i * shape[1]:(i + 1) * shape[1]] for i in range(shape[0])]
     conv = res.converged.reshape(shape).tolist()
-    fig = plots.phase_diagram(outdir / "phase_diagram_asm.png", nx, npv, labels, converged=conv,
+    folded = [[m["folded_fraction"] > 0.5 for m in cls.measures[i * shape[1]:(i + 1) * shape[1]]]
+              for i in range(shape[0])]
+    fig = plots.phase_diagram(outdir / "phase_diagram_asm.png", nx, npv, labels, converged=conv, folded=folded,
                               title=f"axisymmetric {lattice.l}x{lattice.m}, n={n}: labels (hollow: not converged)")
     record = {"params": p, "nx": nx, "np": npv, "labels": labels, "converged": conv,
               "grad_rms": res.grad_rms.reshape(shape).tolist(), "alternating": cls.alternating,

@@ -104,10 +104,12 @@ def convergence(path, ns, errors: dict, *, title=None) -> Path:
     return path
 
 
-def phase_diagram(path, nx: Sequence[float], np_: Sequence[float], labels, *, converged=None, title=None) -> Path:
+def phase_diagram(path, nx: Sequence[float], np_: Sequence[float], labels, *, converged=None, folded=None,
+                  title=None) -> Path:
     """Labels on a grid of (N_x, N_p): ``labels[i][j]`` is the label at ``(nx[j], np_[i])``.
 
-    Unconverged scenes are drawn hollow.
+    Unconverged scenes are drawn hollow; ``folded[i][j]`` True adds a black
+    cross (most filaments folded back: a collapse).
     """
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.6, 3.8))
@@ -120,6 +122,9 @@ def phase_diagram(path, nx: Sequence[float], np_: Sequence[float], labels, *, co
                        facecolors=LABEL_COLOURS[lab] if ok else "none",
                        label=lab if lab not in seen else None)
             seen.add(lab)
+            if folded is not None and folded[i][j]:
+                ax.scatter([x], [p], s=120, marker="x", color="k", label="folded back" if "f" not in seen else None)
+                seen.add("f")
     ax.set_xlabel("axial load $N_x$")
     ax.set_ylabel("radial pinch $N_p$")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))

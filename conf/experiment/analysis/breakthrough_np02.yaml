@@ -19,11 +19,11 @@ loads:
 params:
   n: 20
   np: 0.2
-  loads: [0.4, 0.5, 0.55, 0.6, 0.65, 0.7, 0.8]
+  loads: [0.4, 0.5, 0.6, 0.7, 0.8]
   seeds: [0, 1, 2, 3]
   level: 0.5
   gtol: 1.0e-5
   max_iter: 3000
-  time_limit: 60.0
+  time_limit: 30.0
   path: true
   animate: true
