@@ -20,34 +20,25 @@ DOCS = ROOT / "docs"
 WIDTH = 800
 
 
-def _widest_run(mask: np.ndarray, gap: int = 40) -> tuple[int, int]:
-    """The longest run of True in a 1-D mask, bridging gaps shorter than ``gap``."""
-    idx = np.nonzero(mask)[0]
-    if idx.size == 0:
-        return 0, mask.size
-    runs, start = [], idx[0]
-    for a, b in zip(idx[:-1], idx[1:]):
-        if b - a > gap:
-            runs.append((start, a + 1))
-            start = b
-    runs.append((start, idx[-1] + 1))
-    return max(runs, key=lambda r: r[1] - r[0])
-
-
-def crop(img: Image.Image, pad: int = 8) -> Image.Image:
-    """Cut a render down to the bundle: the widest block of non-white columns
-    (which drops the side view's colour bar) and then of rows (the end view's)."""
+def crop(img: Image.Image, drop_right: float = 0.0, drop_bottom: float = 0.0, pad: int = 8) -> Image.Image:
+    """Cut a render down to the bundle: leave out the colour bar's strip (the
+    right part of the side view, the bottom of the end view), then the white
+    margin."""
     a = np.asarray(img.convert("RGB")).astype(int)
+    h, w = a.shape[:2]
+    a = a[: h - int(drop_bottom * h), : w - int(drop_right * w)]
     ink = (a < 245).any(-1)
-    c0, c1 = _widest_run(ink.any(0))
-    r0, r1 = _widest_run(ink[:, c0:c1].any(1))
-    box = (max(c0 - pad, 0), max(r0 - pad, 0), min(c1 + pad, a.shape[1]), min(r1 + pad, a.shape[0]))
+    rows, cols = np.nonzero(ink.any(1))[0], np.nonzero(ink.any(0))[0]
+    if rows.size == 0:
+        return img
+    box = (max(cols[0] - pad, 0), max(rows[0] - pad, 0), min(cols[-1] + pad, a.shape[1]),
+           min(rows[-1] + pad, a.shape[0]))
     return img.crop(box)
 
 
 def compose(name: str) -> Path:
-    side = crop(Image.open(RUNS / name / "side.png").convert("RGB"))
-    end = crop(Image.open(RUNS / name / "end.png").convert("RGB"))
+    side = crop(Image.open(RUNS / name / "side.png").convert("RGB"), drop_right=0.15)
+    end = crop(Image.open(RUNS / name / "end.png").convert("RGB"), drop_bottom=0.11)
     h = 400
     side = side.resize((max(1, round(side.width * h / side.height)), h), Image.LANCZOS)
     end = end.resize((max(1, round(end.width * h / end.height)), h), Image.LANCZOS)

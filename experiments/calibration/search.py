@@ -151,6 +151,10 @@ PHASES = {
                       grid=dict(length=[1.2, 1.6, 2.0], k=[0.01, 0.03, 0.1], c3=[100.0])),
     "rotation": dict(kind="cartesian", size=(5, 5), bc="clamped", n=12, scenarios=ROT_SCENARIOS,
                      grid=dict(length=[1.6], k=[1e-4], c3=[100.0])),
+    # The spring stiffness needed against the end divergence at Nrot = 0.025.
+    "rotation_k": dict(kind="cartesian", size=(5, 5), bc="clamped", n=12,
+                       scenarios={"nrot_0.025": dict(nrot=0.025)},
+                       grid=dict(length=[2.5], k=[1e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.07], c3=[100.0])),
 }
 
 
@@ -182,7 +186,7 @@ def final(seeds, max_iter, time_limit, tag=""):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("phase", choices=["axisymmetric", "cartesian", "rotation", "final"])
+    p.add_argument("phase", choices=["axisymmetric", "cartesian", "rotation", "rotation_k", "final"])
     p.add_argument("--quick", action="store_true")
     p.add_argument("--max-iter", type=int, default=3000)
     p.add_argument("--time-limit", type=float, default=None, help="seconds per batch")
@@ -195,6 +199,7 @@ def main(argv=None):
     p.add_argument("--b-ext", type=float, default=None)
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
     p.add_argument("--size", type=int, nargs=2, default=None, help="lattice l m")
+    p.add_argument("--scenarios", nargs="+", default=None, help="only these scenarios of the phase")
     a = p.parse_args(argv)
     torch.set_num_threads(1)
     name = a.phase + (f"_{a.tag}" if a.tag else "")
@@ -214,7 +219,10 @@ def main(argv=None):
         grid = {key: v[:1] for key, v in grid.items()}
     fixed = dict(material, n=a.n or spec["n"], **spec.get("fixed", {}))
     size = tuple(a.size) if a.size else spec["size"]
-    sweep(name, spec["kind"], grid, spec["scenarios"], bc=spec["bc"], size=size, max_iter=a.max_iter,
+    scenarios = spec["scenarios"]
+    if a.scenarios:
+        scenarios = {k: v for k, v in scenarios.items() if k in a.scenarios}
+    sweep(name, spec["kind"], grid, scenarios, bc=spec["bc"], size=size, max_iter=a.max_iter,
           time_limit=a.time_limit, seeds=a.seeds, fixed=fixed)
 
 
