@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 import torchbundle as tb
 from torchbundle.energy.loads import radial_distance
 from torchbundle.energy.non_overlap import penalty
-from torchbundle.geometry import half_angle_ratio, safe_norm
+from torchbundle.geometry import half_angle_ratio
 
 F64, F32 = torch.float64, torch.float32
 P_EULER = math.pi ** 2  # pinned Euler load of a filament with B = L = 1
@@ -229,21 +229,31 @@ def test_collapsed_and_reversed_states_are_finite(lattice):
     assert torch.allclose(u, -torch.ones_like(u), atol=1e-9)
 
 
-def test_every_node_on_one_point_is_finite():
-    """Node positions that coincide (u = 0 in every tetrahedron, springs at
-    zero length would divide by d): energy and gradient of the penalty and of
-    safe_norm are finite for a collapsed set of nodes."""
-    x = torch.zeros(2, 3, 3, dtype=F64, requires_grad=True)
-    lat = tb.CartesianLattice(1, 2, 2, 1.0)
-    term = tb.NonOverlap(1.0, 5.0)
-    tb.Model(tb.CartesianLattice(2, 2, 2, 1.0), [term])
-    u = torch.zeros(term.v0.shape, dtype=F64, requires_grad=True)
-    h = penalty(u, torch.tensor(5.0, dtype=F64)).sum()
-    (g,) = torch.autograd.grad(h, u)
-    assert torch.isfinite(g).all() and torch.allclose(g, torch.full_like(g, -5.0))
-    (gn,) = torch.autograd.grad(safe_norm(x).sum(), x)
-    assert torch.equal(gn, torch.zeros_like(gn))
-    del lat
+@pytest.mark.parametrize("lattice", ["cartesian", "axisymmetric", "hexagonal"])
+def test_every_node_on_one_point_is_finite(lattice):
+    """Every node of the bundle collapsed onto one point (a geometry no state
+    reaches, as edges keep their length, given to the terms directly): every
+    tetrahedron has u = 0, every spring d = 0 and every ρ = 0. Each term's
+    energy and its gradient with respect to the nodes are finite."""
+    lat = {"cartesian": lambda: tb.CartesianLattice(2, 3, 3, 1.0),
+           "axisymmetric": lambda: tb.AxisymmetricLattice(2, 3, 3, 1.0),
+           "hexagonal": lambda: tb.HexagonalLattice(1, 3, 1.0)}[lattice]()
+    load = tb.PinchLoad(0.1, 0.2) if lattice == "cartesian" else tb.RadialPinchLoad(0.3)
+    model = tb.Model(lat, [tb.Bending(1.0, 2.0), tb.Springs(0.5), tb.NonOverlap(0.1, 50.0), tb.AxialLoad(0.2), load,
+                           tb.RotationLoad(0.1)], boundary=[tb.Pinned(3.0, twist=0.4), tb.Clamped(2.0)])
+    q = model.reference_state()
+    x = torch.zeros(lat.num_filaments, lat.n + 1, 3, dtype=F64, requires_grad=True)
+    t = tb.tangents(q)
+    geom = tb.Geometry(q=q, t=t, x=x, lattice=model.lattice)
+    for term in model.terms:
+        e = term.energy(geom)
+        assert torch.isfinite(e), term.name
+        if e.requires_grad:
+            (g,) = torch.autograd.grad(e, x)
+            assert torch.isfinite(g).all(), term.name
+    u = model.term("non_overlap").reduced_volumes(geom)
+    assert torch.equal(u, torch.zeros_like(u))
+    assert model.term("non_overlap").energy(geom).item() == pytest.approx(0.1 * u.numel())
 
 
 # ---------------------------------------------------------------------------
