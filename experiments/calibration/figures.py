@@ -49,7 +49,8 @@ def compose(name: str) -> Path:
         out = out.resize((WIDTH, round(out.height * WIDTH / out.width)), Image.LANCZOS)
     DOCS.mkdir(exist_ok=True)
     path = DOCS / f"{name}.png"
-    out.save(path, optimize=True)
+    # An adaptive palette keeps a render's look at a third of the bytes.
+    out.quantize(colors=192, method=Image.Quantize.MEDIANCUT).save(path, optimize=True)
     return path
 
 

@@ -5,12 +5,16 @@ Sweeps material/lattice parameter sets against the thesis's scenario loads
 a batch, every scene its own coefficients (loads, K, C3, ...) and seed. Each
 scene is measured with ``measures.py`` and written to ``results/<phase>.json``.
 
-Usage (one torch thread; each phase takes minutes)::
+Usage (one torch thread; each phase takes seconds to minutes)::
 
-    OMP_NUM_THREADS=1 python experiments/calibration/search.py axisymmetric
-    OMP_NUM_THREADS=1 python experiments/calibration/search.py cartesian
-    OMP_NUM_THREADS=1 python experiments/calibration/search.py rotation
+    export OMP_NUM_THREADS=1
+    python experiments/calibration/search.py axisymmetric --length 1.4 1.6 --k 0.05 0.07 --tag s2
+    python experiments/calibration/search.py cartesian --length 2.4 2.8 3.2 3.6 --k 0.07 --tag s2
+    python experiments/calibration/search.py rotation --length 2.4 --k 0.07 --tag s1
+    python experiments/calibration/search.py rotation_k --tag s1
+    python experiments/calibration/search.py final --seeds 0 1 2 3 4 5 --max-iter 6000 --time-limit 500
 
+(the commands behind ``results/``; README.md lists every sweep that ran).
 ``--quick`` shrinks the sweep (for a smoke test).
 """
 from __future__ import annotations
