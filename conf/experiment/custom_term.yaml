@@ -1,24 +1,21 @@
 # @package _global_
 # A user-written energy term placed by Hydra: the confining tube of
-# experiments/custom_term/confining_tube.py around a radially pinched
-# bundle, plus the built-in sheath containment taken from the conf/terms
-# catalogue. Run from the repository root (which makes experiments.custom_term
+# experiments/custom_term/confining_tube.py around the thesis's Figure 8.6
+# scene (axisymmetric 5x15, Nx = 0.6, Np = 0: spokes of filaments bulge out,
+# "breakthrough buckling"), which the tube stops 0.02 outside the sheath;
+# plus the built-in sheath containment taken from the conf/terms catalogue.
+# Run from the repository root (which makes experiments.custom_term
 # importable):  python -m torchbundle experiment=custom_term
 defaults:
   # conf/terms/containment.yaml, placed under params so that terms can list it.
   - /terms@params.term_library.containment: containment
   - override /lattice: axisymmetric
-  - override /bc: pinned
+  - override /bc: clamped_pinned
 
 name: custom_term
-lattice:
-  l: 3
-  m: 8
-  n: 12
-  length: 6.0
 loads:
-  nx: 0.0
-  np: 0.2
+  nx: 0.6
+  np: 0.0
 terms:
   - _target_: experiments.custom_term.confining_tube.ConfiningTube
     c: 100.0
