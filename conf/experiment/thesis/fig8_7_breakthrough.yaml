@@ -8,3 +8,7 @@ name: fig8_7_breakthrough
 loads:
   nx: 0.7
   np: 0.1
+# The slowest scenario (3,721 iterations, 42 s on a shared 2-core machine):
+# more than the default 60 s limit leaves room for a loaded machine.
+solver:
+  time_limit: 300.0
