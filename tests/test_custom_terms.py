@@ -220,3 +220,19 @@ def test_custom_term_experiment_runs_end_to_end(tmp_path):
     summary = cli.run(cfg)
     assert (tmp_path / "summary.json").is_file()
     assert "tube" in summary["energies"] and "containment" in summary["energies"]
+
+
+@pytest.mark.parametrize("path", sorted((__import__("pathlib").Path(__file__).resolve().parent.parent
+                                         / "conf" / "terms").glob("*.yaml")), ids=lambda p: p.stem)
+def test_conf_terms_catalogue_instantiates(path):
+    """Every conf/terms snippet is a _target_ node that makes the built-in
+    EnergyTerm whose energy name is the file's name, and binds to a lattice."""
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    term = instantiate(OmegaConf.load(path))
+    assert isinstance(term, tb.EnergyTerm) and term.name == path.stem
+    lat = tb.CartesianLattice(3, 3, 3, 1.0) if term.name == "pinch" else tb.AxisymmetricLattice(2, 5, 3, 1.0)
+    extra = [tb.Bending()] if term.name == "clamped_joint" else []
+    model = tb.Model(lat, extra + [term])
+    assert torch.isfinite(model.energy(model.initial_state(0)))
