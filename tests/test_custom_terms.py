@@ -236,3 +236,12 @@ def test_conf_terms_catalogue_instantiates(path):
     extra = [tb.Bending()] if term.name == "clamped_joint" else []
     model = tb.Model(lat, extra + [term])
     assert torch.isfinite(model.energy(model.initial_state(0)))
+
+
+def test_exports():
+    import torchbundle.energy as energy
+
+    assert tb.testing is tbt and energy.testing is tbt
+    assert tb.Containment is energy.Containment
+    with pytest.raises(AttributeError, match="has no attribute 'nope'"):
+        energy.nope
