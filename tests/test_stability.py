@@ -33,12 +33,21 @@ def rod(n=16, load=0.0, b=1.0, boundary=None, dtype=F64, extra=()):
     return tb.Model(lat, [tb.Bending(b, b), tb.AxialLoad(load), *extra], boundary=boundary, dtype=dtype)
 
 
+def flat(history):
+    """The energies of a history: a list, or a list of per-scene lists."""
+    for h in history:
+        if isinstance(h, (list, tuple)):
+            yield from flat(h)
+        else:
+            yield float(h)
+
+
 def assert_clean_outcome(res, model, time_limit=None):
     """A solve either converged or says why not; its state is always finite
     and is the state whose energy it reports."""
     assert torch.isfinite(res.q).all(), res
     assert torch.isfinite(res.energy).all(), res
-    assert all(math.isfinite(h) for h in np.ravel(res.history)), "history holds a non-finite energy"
+    assert all(math.isfinite(h) for h in flat(res.history)), "history holds a non-finite energy"
     if not bool(torch.as_tensor(res.converged).all()):
         assert res.message and "converged" not in res.message.split(";")[0].split(":")[0], res.message
     e = model.energy(res.q)
@@ -398,7 +407,7 @@ def test_nonfinite_region_keeps_best_state_and_says_so(method, buggy):
         tb.minimize(model, q0, method=method, max_iter=2000)
     kept = info.value.result
     assert kept is not None and torch.isfinite(kept.q).all() and kept.energy.item() < e0
-    assert all(math.isfinite(h) for h in np.ravel(kept.history))
+    assert all(math.isfinite(h) for h in flat(kept.history))
 
 
 @pytest.mark.parametrize("method", ["lbfgs", "scipy", "batched"])
@@ -448,7 +457,7 @@ def test_time_limit_returns_best_state(method):
     assert "time_limit" in res.message, res.message
     assert res.energy.item() < e0
     assert_clean_outcome(res, model, time_limit=0.3)
-    assert res.energy.item() <= min(np.ravel(res.history)) + 1e-12
+    assert res.energy.item() <= min(flat(res.history)) + 1e-12
 
 
 @pytest.mark.parametrize("method", ["lbfgs", "scipy", "batched"])
@@ -462,6 +471,31 @@ def test_max_iter_returns_best_state_for_a_batch(method):
     assert (res.iterations <= 4).all()
     assert "max_iter" in res.message or "ITERATIONS" in res.message, res.message
     assert (res.energy < e0).all()
+    assert_clean_outcome(res, model)
+
+
+@pytest.mark.parametrize("method", ["lbfgs", "scipy", "batched"])
+@pytest.mark.parametrize("batch", [False, True])
+def test_ctrl_c_in_a_solve_carries_the_best_state(method, batch):
+    """KeyboardInterrupt still stops the caller, and ``exc.result`` holds the
+    best state so far, not converged, with its energy and history."""
+    loads = torch.tensor([1.2, 1.4], dtype=F64) * P_EULER if batch else 1.3 * P_EULER
+    model = rod(32, loads)
+    q0 = model.initial_state([0, 1] if batch else 0)
+    e0 = model.energy(q0)
+
+    def ctrl_c(info):
+        if info.iteration >= 5:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt) as info:
+        tb.minimize(model, q0, method=method, gtol=1e-12, callback=ctrl_c)
+    res = info.value.result
+    assert res.q.shape == q0.shape
+    assert not bool(torch.as_tensor(res.converged).any())
+    assert "interrupted" in res.message, res.message
+    # SciPy solves a batch scene by scene: the scenes after the interrupted one keep their start.
+    assert (res.energy <= e0).all() and (res.energy.flatten()[0] < e0.flatten()[0])
     assert_clean_outcome(res, model)
 
 

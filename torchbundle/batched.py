@@ -29,7 +29,8 @@ from .solve import IterationInfo, NonFiniteError, Result
 
 STATUS = {0: "running", 1: "converged", 2: "stalled (no decrease; gradient RMS above gtol)", 3: "reached max_iter",
           4: "non-finite at the initial state", 5: "reached time_limit",
-          6: "stopped: trial steps beyond the best state gave a non-finite energy or gradient (best finite state kept)"}
+          6: "stopped: trial steps beyond the best state gave a non-finite energy or gradient (best finite state kept)",
+          7: "interrupted (KeyboardInterrupt)"}
 
 
 @contextmanager
@@ -139,83 +140,90 @@ def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, hist
     history = [[v] for v in f.tolist()]
     tiny = torch.finfo(dt).tiny
     it = 0
-    while it < max_iter:
-        active = status == 0
-        if not bool(active.any()):
-            break
-        if time_limit is not None and time.perf_counter() - t0 > time_limit:
-            status[active] = 5
-            break
-        it += 1
-        # No curvature pair yet: a steepest-descent step of at most 0.1 rad.
-        gamma0 = torch.clamp(0.1 / g.abs().amax(1).clamp_min(tiny), max=1.0)
-        d = _two_loop(g, Sh, Yh, rho, ptr, torch.where(cnt > 0, gamma, gamma0))
-        gd = (g * d).sum(1)
-        bad = active & ~(gd < 0)
-        if bool(bad.any()):  # not a descent direction: restart from steepest descent
-            cnt[bad] = 0
-            rho[:, bad] = 0
-            d[bad] = -gamma0[bad, None] * g[bad]
-            gd = (g * d).sum(1)
-        alpha = torch.ones(S, dtype=dt, device=dev)
-        pending = active.clone()
-        x_new, f_new, g_new = x.clone(), f.clone(), g.clone()
-        for _ in range(max_backtracks):
-            pidx = torch.nonzero(pending).flatten()
-            a_p = alpha[pidx]
-            xt = x[pidx] + a_p[:, None] * d[pidx]
-            ft, gt = fg(pidx, xt, x_new)
-            evals += 1
-            fin = torch.isfinite(ft) & torch.isfinite(gt).all(1)
-            blocked[pidx] += (~fin).long()
-            f_p, gd_p = f[pidx], gd[pidx]
-            ok = fin & (ft <= f_p + c1 * a_p * gd_p)
-            acc = pidx[ok]
-            x_new[acc], f_new[acc], g_new[acc] = xt[ok], ft[ok], gt[ok]
-            pending[acc] = False
-            if bool(ok.all()):
+    interrupted = None
+    try:
+        while it < max_iter:
+            active = status == 0
+            if not bool(active.any()):
                 break
-            # Quadratic interpolation of the backtrack, kept in [0.1, 0.5] of the step.
-            rej = ~ok
-            a_r, ft_r, fin_r, gd_r = a_p[rej], ft[rej], fin[rej], gd_p[rej]
-            denom = 2 * (ft_r - f_p[rej] - gd_r * a_r)
-            interp = -gd_r * a_r ** 2 / torch.where(denom > 0, denom, torch.ones_like(denom))
-            interp = torch.where(fin_r & (denom > 0), interp, 0.1 * a_r)
-            alpha[pidx[rej]] = torch.minimum(torch.maximum(interp, 0.1 * a_r), 0.5 * a_r)
-        moved = active & ~pending
-        failed = active & pending
-        # A failed line search resets the memory once; a failed steepest step ends the scene.
-        status[failed & (cnt == 0)] = 2
-        cnt[failed] = 0
-        rho[:, failed] = 0
-        s = x_new - x
-        y = g_new - g
-        sy = (s * y).sum(1)
-        yy = (y * y).sum(1)
-        store = moved & (sy > 1e-12 * torch.sqrt((s * s).sum(1) * yy))
-        if bool(store.any()):
-            Sh[ptr] = s
-            Yh[ptr] = y
-            rho[ptr] = torch.where(store, 1.0 / torch.where(store, sy, torch.ones_like(sy)), torch.zeros_like(sy))
-            ptr = (ptr + 1) % m
-            cnt = torch.where(store, torch.clamp(cnt + 1, max=m), cnt)
-            gamma = torch.where(store, sy / torch.where(store, yy, torch.ones_like(yy)), gamma)
-        # At the floor of the arithmetic the steps stop lowering the energy:
-        # a scene with no real decrease for `patience` steps has stalled.
-        progress = f - f_new > 1e-14 * f.abs().clamp_min(1.0)
-        flat = torch.where(moved & ~progress, flat + 1, torch.zeros_like(flat))
-        blocked = torch.where(moved & progress, torch.zeros_like(blocked), blocked)
-        status[(status == 0) & (flat >= patience)] = 2
-        x, f, g = x_new, f_new, g_new
-        iters += moved.long()
-        rms = torch.sqrt((g * g).mean(1))
-        status[moved & (rms <= gtol)] = 1
-        status[(status == 0) & (iters >= max_iter)] = 3
-        f_list = f.tolist()
-        for sidx in torch.nonzero(moved).flatten().tolist():
-            history[sidx].append(f_list[sidx])
-        if callback is not None:
-            callback(IterationInfo(it, f.detach().clone(), rms.detach().clone(), time.perf_counter() - t0, evals))
+            if time_limit is not None and time.perf_counter() - t0 > time_limit:
+                status[active] = 5
+                break
+            it += 1
+            # No curvature pair yet: a steepest-descent step of at most 0.1 rad.
+            gamma0 = torch.clamp(0.1 / g.abs().amax(1).clamp_min(tiny), max=1.0)
+            d = _two_loop(g, Sh, Yh, rho, ptr, torch.where(cnt > 0, gamma, gamma0))
+            gd = (g * d).sum(1)
+            bad = active & ~(gd < 0)
+            if bool(bad.any()):  # not a descent direction: restart from steepest descent
+                cnt[bad] = 0
+                rho[:, bad] = 0
+                d[bad] = -gamma0[bad, None] * g[bad]
+                gd = (g * d).sum(1)
+            alpha = torch.ones(S, dtype=dt, device=dev)
+            pending = active.clone()
+            x_new, f_new, g_new = x.clone(), f.clone(), g.clone()
+            for _ in range(max_backtracks):
+                pidx = torch.nonzero(pending).flatten()
+                a_p = alpha[pidx]
+                xt = x[pidx] + a_p[:, None] * d[pidx]
+                ft, gt = fg(pidx, xt, x_new)
+                evals += 1
+                fin = torch.isfinite(ft) & torch.isfinite(gt).all(1)
+                blocked[pidx] += (~fin).long()
+                f_p, gd_p = f[pidx], gd[pidx]
+                ok = fin & (ft <= f_p + c1 * a_p * gd_p)
+                acc = pidx[ok]
+                x_new[acc], f_new[acc], g_new[acc] = xt[ok], ft[ok], gt[ok]
+                pending[acc] = False
+                if bool(ok.all()):
+                    break
+                # Quadratic interpolation of the backtrack, kept in [0.1, 0.5] of the step.
+                rej = ~ok
+                a_r, ft_r, fin_r, gd_r = a_p[rej], ft[rej], fin[rej], gd_p[rej]
+                denom = 2 * (ft_r - f_p[rej] - gd_r * a_r)
+                interp = -gd_r * a_r ** 2 / torch.where(denom > 0, denom, torch.ones_like(denom))
+                interp = torch.where(fin_r & (denom > 0), interp, 0.1 * a_r)
+                alpha[pidx[rej]] = torch.minimum(torch.maximum(interp, 0.1 * a_r), 0.5 * a_r)
+            moved = active & ~pending
+            failed = active & pending
+            # A failed line search resets the memory once; a failed steepest step ends the scene.
+            status[failed & (cnt == 0)] = 2
+            cnt[failed] = 0
+            rho[:, failed] = 0
+            s = x_new - x
+            y = g_new - g
+            sy = (s * y).sum(1)
+            yy = (y * y).sum(1)
+            store = moved & (sy > 1e-12 * torch.sqrt((s * s).sum(1) * yy))
+            if bool(store.any()):
+                Sh[ptr] = s
+                Yh[ptr] = y
+                rho[ptr] = torch.where(store, 1.0 / torch.where(store, sy, torch.ones_like(sy)), torch.zeros_like(sy))
+                ptr = (ptr + 1) % m
+                cnt = torch.where(store, torch.clamp(cnt + 1, max=m), cnt)
+                gamma = torch.where(store, sy / torch.where(store, yy, torch.ones_like(yy)), gamma)
+            # At the floor of the arithmetic the steps stop lowering the energy:
+            # a scene with no real decrease for `patience` steps has stalled.
+            progress = f - f_new > 1e-14 * f.abs().clamp_min(1.0)
+            flat = torch.where(moved & ~progress, flat + 1, torch.zeros_like(flat))
+            blocked = torch.where(moved & progress, torch.zeros_like(blocked), blocked)
+            status[(status == 0) & (flat >= patience)] = 2
+            x, f, g = x_new, f_new, g_new
+            iters += moved.long()
+            rms = torch.sqrt((g * g).mean(1))
+            status[moved & (rms <= gtol)] = 1
+            status[(status == 0) & (iters >= max_iter)] = 3
+            f_list = f.tolist()
+            for sidx in torch.nonzero(moved).flatten().tolist():
+                history[sidx].append(f_list[sidx])
+            if callback is not None:
+                callback(IterationInfo(it, f.detach().clone(), rms.detach().clone(), time.perf_counter() - t0, evals))
+    except KeyboardInterrupt as exc:
+        # Ctrl-C stops the solve (and a sweep around it); the last accepted
+        # state of every scene rides along on the exception as exc.result.
+        interrupted = exc
+        status[status == 0] = 7
     status[status == 0] = 3
     status[(status == 2) & (blocked > 0)] = 6
     q = x.reshape(shape)
@@ -227,6 +235,9 @@ def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, hist
                  iterations=iters, evaluations=evals, wall_time=time.perf_counter() - t0, message=message,
                  method="batched", history=history)
     res.status = [STATUS[int(v)] for v in status]
+    if interrupted is not None:
+        interrupted.result = res
+        raise interrupted
     if bool((status == 4).any()) and on_nonfinite == "raise":
         raise NonFiniteError(f"{int((status == 4).sum())} scene(s) have a non-finite energy or gradient at the "
                              f"initial state (check the loads and q0)", res)

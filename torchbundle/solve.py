@@ -253,7 +253,12 @@ def minimize(model: Model, q0, method: str = "lbfgs", gtol: float = 1e-5, max_it
             return _scipy_batch(model, q0, **kw)
         from .batched import batched_lbfgs
         batched = q0.ndim == 4
-        res = batched_lbfgs(model, q0 if batched else q0[None], **kw)
+        try:
+            res = batched_lbfgs(model, q0 if batched else q0[None], **kw)
+        except (NonFiniteError, KeyboardInterrupt) as exc:
+            if not batched and getattr(exc, "result", None) is not None:
+                exc.result = _unbatch(exc.result)  # one scene in, one scene out
+            raise
         return res if batched else _unbatch(res)
     if method == "scipy":
         return _scipy(model, q0, **kw)
@@ -286,6 +291,14 @@ def _finish(model, tracker: _Tracker, q0, converged, iterations, t0, message, me
     if blocked and on_nonfinite == "raise":
         raise NonFiniteError(message + " (the result is in .result)", res)
     return res
+
+
+def _attach_partial(exc: BaseException, model, tracker: _Tracker, q0, iterations, t0, method, history) -> None:
+    """Ctrl-C still stops the caller (a sweep stops too), but the best state
+    so far rides along on the exception as ``exc.result``."""
+    if tracker.best_q is not None:
+        exc.result = _finish(model, tracker, q0, False, iterations, t0, "interrupted (KeyboardInterrupt)", method,
+                             history, "return", hit_max_iter=True)
 
 
 def _torch_lbfgs(model, q0, *, gtol, max_iter, time_limit, history_size, callback, on_nonfinite):
@@ -336,29 +349,33 @@ def _torch_lbfgs(model, q0, *, gtol, max_iter, time_limit, history_size, callbac
         return e
 
     converged = False
-    for restart in range(3):
-        e_start = tracker.best_e
-        try:
-            opt.step(closure)
-            message = (f"reached max_iter={max_iter} (gradient RMS above gtol)" if n_iter() >= max_iter
-                       else "stopped: the line search could make no progress (gradient RMS above gtol)")
-        except _Converged:
-            converged = not tracker.timed_out
-            message = "converged: gradient RMS <= gtol" if converged else f"reached time_limit={time_limit}s"
-            break
-        except _Stalled:
-            message = "stopped: no decrease in 100 evaluations (gradient RMS above gtol)"
-        # A curvature pair from where the gradient was huge (a start near a
-        # fold: 1e17) leaves torch's L-BFGS taking steps too small to lower the
-        # energy. Restart from the best state with an empty memory, while that helps.
-        if (tracker.best_q is None or tracker.blocked or n_iter() >= max_iter or restart == 2
-                or not tracker.best_e < e_start):
-            break
-        before["iters"] = n_iter()
-        with torch.no_grad():
-            param.copy_(tracker.best_q)
-        opt = make_opt(max_iter - before["iters"])
-        stall["best"], stall["since"] = tracker.best_e, 0
+    try:
+        for restart in range(3):
+            e_start = tracker.best_e
+            try:
+                opt.step(closure)
+                message = (f"reached max_iter={max_iter} (gradient RMS above gtol)" if n_iter() >= max_iter
+                           else "stopped: the line search could make no progress (gradient RMS above gtol)")
+            except _Converged:
+                converged = not tracker.timed_out
+                message = "converged: gradient RMS <= gtol" if converged else f"reached time_limit={time_limit}s"
+                break
+            except _Stalled:
+                message = "stopped: no decrease in 100 evaluations (gradient RMS above gtol)"
+            # A curvature pair from where the gradient was huge (a start near a
+            # fold: 1e17) leaves torch's L-BFGS taking steps too small to lower the
+            # energy. Restart from the best state with an empty memory, while that helps.
+            if (tracker.best_q is None or tracker.blocked or n_iter() >= max_iter or restart == 2
+                    or not tracker.best_e < e_start):
+                break
+            before["iters"] = n_iter()
+            with torch.no_grad():
+                param.copy_(tracker.best_q)
+            opt = make_opt(max_iter - before["iters"])
+            stall["best"], stall["since"] = tracker.best_e, 0
+    except KeyboardInterrupt as exc:
+        _attach_partial(exc, model, tracker, q0, n_iter(), t0, "lbfgs", history)
+        raise
     if tracker.best_q is not None:
         history.append(tracker.best_e)
     return _finish(model, tracker, q0, converged, n_iter(), t0, message, "lbfgs", history, on_nonfinite,
@@ -395,23 +412,27 @@ def _scipy(model, q0, *, gtol, max_iter, time_limit, history_size, callback, on_
 
     converged, message = False, ""
     x0 = q0.detach().cpu().numpy().astype(np.float64).ravel()
-    for restart in range(3):
-        e_start = tracker.best_e
-        try:
-            out = scipy.optimize.minimize(tracked, x0, jac=True, method="L-BFGS-B", callback=cb,
-                                          options=dict(maxiter=max_iter - it[0], maxfun=max(50 * max_iter, 15000),
-                                                       maxcor=history_size, gtol=0.0, ftol=0.0))
-            message = f"scipy stopped before gtol: {out.message}"
-        except _Converged:
-            converged = not tracker.timed_out
-            message = "converged: gradient RMS <= gtol" if converged else f"reached time_limit={time_limit}s"
-            break
-        # As for torch's L-BFGS: an early stop after progress (a float32 energy
-        # that stopped changing, a start near a fold) gets a fresh memory.
-        if (tracker.best_q is None or tracker.blocked or it[0] >= max_iter or restart == 2
-                or not tracker.best_e < e_start):
-            break
-        x0 = tracker.best_q.detach().cpu().numpy().astype(np.float64).ravel()
+    try:
+        for restart in range(3):
+            e_start = tracker.best_e
+            try:
+                out = scipy.optimize.minimize(tracked, x0, jac=True, method="L-BFGS-B", callback=cb,
+                                              options=dict(maxiter=max_iter - it[0], maxfun=max(50 * max_iter, 15000),
+                                                           maxcor=history_size, gtol=0.0, ftol=0.0))
+                message = f"scipy stopped before gtol: {out.message}"
+            except _Converged:
+                converged = not tracker.timed_out
+                message = "converged: gradient RMS <= gtol" if converged else f"reached time_limit={time_limit}s"
+                break
+            # As for torch's L-BFGS: an early stop after progress (a float32 energy
+            # that stopped changing, a start near a fold) gets a fresh memory.
+            if (tracker.best_q is None or tracker.blocked or it[0] >= max_iter or restart == 2
+                    or not tracker.best_e < e_start):
+                break
+            x0 = tracker.best_q.detach().cpu().numpy().astype(np.float64).ravel()
+    except KeyboardInterrupt as exc:
+        _attach_partial(exc, model, tracker, q0, it[0], t0, "scipy", history)
+        raise
     return _finish(model, tracker, q0, converged, it[0], t0, message, "scipy", history, on_nonfinite,
                    hit_max_iter=it[0] >= max_iter)
 
@@ -432,7 +453,24 @@ def _scipy_batch(model, q0, **kw):
     t0 = time.perf_counter()
     S = q0.shape[0]
     batched = model.batch_size() is not None
-    results = [_scipy(model.select(s) if batched else model, q0[s], **kw) for s in range(S)]
+    results = []
+    try:
+        for s in range(S):
+            results.append(_scipy(model.select(s) if batched else model, q0[s], **kw))
+    except KeyboardInterrupt as exc:
+        if getattr(exc, "result", None) is not None:
+            done = results + [exc.result]
+            for s in range(len(done), S):  # scenes not started keep their start
+                m = model.select(s) if batched else model
+                e, g = m.energy_and_grad(q0[s])
+                with torch.no_grad():
+                    energies = {k: v.detach() for k, v in m.energies(q0[s]).items()}
+                done.append(Result(q=q0[s].detach().clone(), energy=e, energies=energies, grad_rms=grad_rms(g),
+                                   converged=torch.tensor(False), iterations=torch.tensor(0), evaluations=1,
+                                   wall_time=0.0, message="interrupted (KeyboardInterrupt) before this scene started",
+                                   method="scipy", history=[]))
+            exc.result = _stack(done, "scipy", t0)
+        raise
     return _stack(results, "scipy", t0)
 
 
