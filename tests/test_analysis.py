@@ -246,3 +246,19 @@ def test_cli_summary_carries_label_and_measures(tmp_path):
     on_disk = json.loads((tmp_path / "summary.json").read_text())
     assert s["label"] == on_disk["label"] == "pinched"
     assert on_disk["measures"]["pinch_depth_max"] > 0.01 and on_disk["alternating"] is False
+
+
+def test_cartesian_pinch_with_bulging_interior_is_not_breakthrough():
+    # faces pushed in more than the interior (a non-uniform squeeze): the faces move
+    # inward, so no half-column crosses its face (the non-affine part is not used here)
+    lat = tb.CartesianLattice(5, 5, 8, 4.0)
+    n = lat.n
+    bump = torch.sin(math.pi * torch.arange(n + 1, dtype=torch.float64) / n)
+    x = lat.reference_positions().clone()
+    p0 = lat.base[:, 1:] - lat.axis
+    squeeze = 0.3 * (p0.abs() / 0.5) ** 3  # strongest at the faces
+    x[..., 1:] -= (torch.sign(p0) * squeeze)[:, None, :] * bump[None, :, None]
+    assert not bool(M.breakthrough(x, lat, 0.0))
+    assert classify_positions(lat, x).label != "breakthrough"
+    rot = nodes(lat, lambda k, p0: rotate(p0, 0.4 * k[..., 0] / n))
+    assert float(M.derotated_deflection(rot, lat).abs().max()) < 1e-12

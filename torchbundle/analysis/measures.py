@@ -239,9 +239,11 @@ def breakthrough_lines(x: torch.Tensor, lattice: Lattice, margin: float = 0.0) -
     (a column ``j`` for top/bottom, a row ``i`` for right/left), the filaments
     of that line with ``s0 = n̂·p0 >= 0`` must all have mean
     ``s̄ = mean_k n̂·(p0[f] + d'[f,k]) > s0 + margin · h``: the whole
-    half-column bulges out through the face. ``d'`` is the non-affine deflection (:func:`nonaffine_deflection`):
-    unlike a circle, a rectangle's faces move under a rigid rotation or a
-    uniform shear, which are not breakthrough.
+    half-column bulges out through the face. ``d'`` is the deflection less
+    the best rigid rotation of its layer (:func:`derotated_deflection`):
+    unlike a circle's radius, a rectangle's faces move under a rigid
+    rotation, which is not breakthrough. A pinch moves the face filaments
+    inward, so it does not meet the criterion.
     ``J = 2 m + 2 l``. A direction with one filament has no faces (no lines).
 
     Triangulated lattices have no spokes: ``J = 0`` (no breakthrough measure).
@@ -255,7 +257,7 @@ def breakthrough_lines(x: torch.Tensor, lattice: Lattice, margin: float = 0.0) -
     if lattice.kind != "cartesian":
         return torch.zeros(batch + (0,), dtype=torch.bool, device=x.device)
     p0, _, _ = frame(lattice)
-    p = p0[:, None, :] + nonaffine_deflection(x, lattice)
+    p = p0[:, None, :] + derotated_deflection(x, lattice)
     i, j = lattice.ij[:, 0], lattice.ij[:, 1]
     lines = []
     faces = []
@@ -279,6 +281,24 @@ def breakthrough(x: torch.Tensor, lattice: Lattice, margin: float = 0.0) -> torc
     """True where some line breaks through (:func:`breakthrough_lines`), (...)."""
     lines = breakthrough_lines(x, lattice, margin)
     return lines.any(-1) if lines.shape[-1] else torch.zeros(lines.shape[:-1], dtype=torch.bool, device=x.device)
+
+
+def derotated_deflection(x: torch.Tensor, lattice: Lattice) -> torch.Tensor:
+    """Deflection less the best rigid rotation of each node layer about the axis, (..., F, n+1, 2).
+
+    Per layer ``k``, ``ψ_k = atan2(Σ_f p0 × p, Σ_f p0 · p)`` (the least-squares
+    rotation angle) and ``d'[f,k] = p[f,k] - R(ψ_k) p0[f]``. A rigidly twisted
+    bundle has ``d' = 0``.
+    """
+    x = _check(x, lattice)
+    p = x[..., 1:] - lattice.axis
+    p0, _, _ = frame(lattice)
+    cross = (p0[:, None, 0] * p[..., 1] - p0[:, None, 1] * p[..., 0]).sum(-2)  # (..., n+1)
+    dot = (p0[:, None, :] * p).sum(-1).sum(-2)
+    psi = torch.atan2(cross, dot)[..., None, :]  # (..., 1, n+1)
+    c, s_ = torch.cos(psi), torch.sin(psi)
+    rot = torch.stack((c * p0[:, None, 0] - s_ * p0[:, None, 1], s_ * p0[:, None, 0] + c * p0[:, None, 1]), -1)
+    return p - rot
 
 
 def nonaffine_deflection(x: torch.Tensor, lattice: Lattice) -> torch.Tensor:
@@ -316,4 +336,4 @@ def spacing(lattice: Lattice) -> float:
 __all__ = ["frame", "reference_radius", "end_shortening", "deflection", "max_deflection", "radial_tangential",
            "buckling_direction", "mean_radius", "pinch_profile", "pinch_depth", "rotation_angles", "twist_profile",
            "global_twist", "ring_index", "ring_tangential", "handedness", "breakthrough_lines", "breakthrough",
-           "nonaffine_deflection", "spacing"]
+           "nonaffine_deflection", "derotated_deflection", "spacing"]
