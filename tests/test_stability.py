@@ -204,7 +204,7 @@ def test_penalty_gradient_never_nan(dtype, c2):
     upper = u.detach() > -1
     expected = -c2 * torch.exp(-c2 * u.detach().double())
     assert torch.allclose(g[upper].double(), expected[upper], rtol=1e-5, atol=1e-40)  # float32 denormals
-    if math.isfinite(math.exp(min(c2, 700)) * (1.0 if dtype == F64 else 0.0)) and c2 <= 100 and dtype == F64:
+    if dtype == F64 and c2 <= 100:  # exp(C2) representable: finite everywhere
         assert torch.isfinite(h[1:]).all() and torch.isfinite(g[1:]).all()
         # linear below u = -1: slope -C2 exp(C2)
         assert g[1].item() == pytest.approx(-c2 * math.exp(c2), rel=1e-12)
