@@ -137,7 +137,7 @@ class FoldProbe(tb.EnergyTerm):
 @pytest.mark.parametrize("dtype", [F64, F32])
 def test_solve_recovers_from_a_near_fold_start(method, dtype):
     """Half the filament folded back to 0.01 rad from π, in tension: the first
-    steps see (1-p)/(1+p) = 4e4 and gradients of 1e6, the solve unfolds it to
+    steps see (1-p)/(1+p) = 4e4 and a gradient of 1.3e8, the solve unfolds it to
     the straight minimum and never stores a non-finite state."""
     probe = FoldProbe()
     model = rod(8, load=-1.0, boundary=tb.Pinned(10.0), dtype=dtype, extra=[probe])
@@ -156,7 +156,7 @@ def test_solve_recovers_from_a_near_fold_start(method, dtype):
 @pytest.mark.parametrize("dtype", [F64, F32])
 def test_solve_recovers_from_a_fold_within_1e6(method, dtype):
     """Folded to 1e-6 rad from π: (1-p)/(1+p) = 4e12 (float32: 2e30 at the
-    clamp), gradient 1e17 at the start. torch's L-BFGS used to stall at
+    clamp), gradient 1.3e20 at the start (float64). torch's L-BFGS used to stall at
     E = 55.8 (a curvature pair from the first step left it taking steps too
     small to count) and SciPy in float32 at E = 26.5; both now restart from
     their best state with an empty memory and converge."""

@@ -363,7 +363,7 @@ def _torch_lbfgs(model, q0, *, gtol, max_iter, time_limit, history_size, callbac
             except _Stalled:
                 message = "stopped: no decrease in 100 evaluations (gradient RMS above gtol)"
             # A curvature pair from where the gradient was huge (a start near a
-            # fold: 1e17) leaves torch's L-BFGS taking steps too small to lower the
+            # fold: 1e20) leaves torch's L-BFGS taking steps too small to lower the
             # energy. Restart from the best state with an empty memory, while that helps.
             if (tracker.best_q is None or tracker.blocked or n_iter() >= max_iter or restart == 2
                     or not tracker.best_e < e_start):
