@@ -262,3 +262,18 @@ def test_cartesian_pinch_with_bulging_interior_is_not_breakthrough():
     assert classify_positions(lat, x).label != "breakthrough"
     rot = nodes(lat, lambda k, p0: rotate(p0, 0.4 * k[..., 0] / n))
     assert float(M.derotated_deflection(rot, lat).abs().max()) < 1e-12
+
+
+def test_sheath_turned_more_than_interior_is_rotated_not_torsional(asm):
+    # a rotation load turns the sheath; the interior follows less (a differential, non-affine twist)
+    n = asm.n
+    ring = M.ring_index(asm)
+    frac = torch.where(asm.boundary, 1.0, 0.4).to(torch.float64)
+    x = nodes(asm, lambda k, p0: rotate(p0, 0.3 * frac[:, None] * torch.sin(math.pi * k[..., 0] / n)))
+    c = classify_positions(asm, x)
+    assert c.measures[0]["buckled_fraction_interior"] > 0  # the interior does deflect on its own
+    assert c.label == "rotated" and c.measures[0]["twist_boundary"] > c.measures[0]["twist_interior"] > 0
+    # the same twist inside a still sheath is torsional buckling
+    frac2 = torch.where(asm.boundary, 0.0, 1.0).to(torch.float64) * (1 + ring.to(torch.float64))
+    y = nodes(asm, lambda k, p0: rotate(p0, 0.1 * frac2[:, None] * torch.sin(math.pi * k[..., 0] / n)))
+    assert classify_positions(asm, y).label == "torsional_buckling"

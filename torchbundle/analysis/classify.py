@@ -9,15 +9,18 @@ Labels, checked in this order (the first that applies wins):
     at most a fraction ``breakthrough_fraction`` of the spokes. A bundle that
     swells uniformly (the non-overlap penalty ``C1 exp(-C2 u)`` pushes an
     unloaded bundle outward) meets the literal criterion on every spoke.
+``rotated``
+    The cross-sections turn about the axis (thesis 6.2): the boundary
+    filaments' mean rotation angle is above a threshold and at least the
+    interior's (checked right after breakthrough: the sheath is being
+    turned), or, without buckling, ``|mean twist|`` of the whole section is
+    above the threshold.
 ``torsional_buckling``
-    Interior filaments are buckled (below) and most of them buckle in the
-    tangential direction (thesis 8.2.1). ``alternating`` says whether
+    Interior filaments are buckled (below) and at least half of them buckle
+    in the tangential direction (thesis 8.2.1). ``alternating`` says whether
     consecutive rings turn in opposite directions.
 ``internal_buckling``
     Interior filaments are buckled, not mainly tangentially (thesis 6.1.1).
-``rotated``
-    The cross-sections turn about the axis (thesis 6.2): ``|mean twist|``
-    above a threshold, without buckling.
 ``pinched``
     The boundary moved inward (thesis 8.1).
 ``straight``
@@ -56,7 +59,8 @@ class Thresholds:
             exceeds this (default 0.02; a pinch alone shortens by ~1e-3).
         tangential: torsional when at least this fraction of the buckled
             interior filaments has its largest deflection mainly tangential
-            (``|d·ê_t| > |d·ê_r|``; default 0.6).
+            (``|d·ê_t| > |d·ê_r|``; default 0.5: the calibrated thesis scene
+            of Figure 8.3, alternating rings, has exactly half).
         rotation: rotated when ``|mean_k ψ_k|`` (:func:`~torchbundle.analysis.measures.global_twist`)
             is at least this many radians (default 0.02).
         pinch: pinched when the largest relative inward boundary
@@ -74,7 +78,7 @@ class Thresholds:
 
     buckle: float = 0.005
     shortening: float = 0.02
-    tangential: float = 0.6
+    tangential: float = 0.5
     rotation: float = 0.02
     pinch: float = 0.01
     breakthrough_margin: float = 0.1
@@ -181,6 +185,8 @@ def classify_positions(lattice, x: torch.Tensor, thresholds: Thresholds | None =
         _, code = M.buckling_direction(x, lat)               # (S, F)
         pinch_mean, pinch_max = M.pinch_depth(x, lat)
         twist_mean, twist_max = M.global_twist(x, lat)
+        ang = M.rotation_angles(x, lat).mean(-1)  # (S, F) mean over the layers
+        off_axis = M.reference_radius(lat) > 1e-12
         ring_t = M.ring_tangential(x, lat)                   # (S, R)
         hand = torch.where(ring_t.abs() > th.handedness * L, torch.sign(ring_t), torch.zeros_like(ring_t))
         lines = M.breakthrough_lines(x, lat, th.breakthrough_margin)  # (S, J)
@@ -200,8 +206,16 @@ def classify_positions(lattice, x: torch.Tensor, thresholds: Thresholds | None =
         bt = 0 < nl <= th.breakthrough_fraction * lines.shape[-1]
         signs = [int(v) for v in hand[s].tolist()]
         alt = _alternating(signs[:outer_ring]) if outer_ring > 0 else False
+        ob, oi = lat.boundary & off_axis, interior & off_axis & ~lat.boundary
+        tw_b = float(ang[s][ob].mean()) if bool(ob.any()) else 0.0
+        tw_i = float(ang[s][oi].mean()) if bool(oi.any()) else 0.0
+        # the sheath turning at least as much as the interior: the bundle is being turned
+        # (rotation load, thesis 6.2), not buckling torsionally inside a still sheath (8.2.1)
+        turned = abs(tw_b) >= th.rotation and abs(tw_b) >= abs(tw_i)
         if bt:
             label = "breakthrough"
+        elif turned:
+            label = "rotated"
         elif nb and tang >= th.tangential:
             label = "torsional_buckling"
         elif nb:
@@ -228,6 +242,8 @@ def classify_positions(lattice, x: torch.Tensor, thresholds: Thresholds | None =
             "pinch_depth_max": float(pinch_max[s]),
             "twist_mean": float(twist_mean[s]),
             "twist_max": float(twist_max[s]),
+            "twist_boundary": tw_b,
+            "twist_interior": tw_i,
             "ring_tangential": [float(v) for v in ring_t[s].tolist()],
             "ring_handedness": signs,
             "breakthrough_lines": [int(i) for i in torch.nonzero(lines[s]).flatten().tolist()],
