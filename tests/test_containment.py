@@ -217,3 +217,22 @@ def test_breakthrough_happens_without_and_not_with_containment():
     res_held = tb.minimize(held, held.initial_state(0), method="scipy", gtol=1e-5, max_iter=3000)
     assert nodes_outside(held, res_held.q) == 0
     assert bool(res_held.converged)
+
+
+def test_cartesian_breakthrough_through_the_faces():
+    """Cartesian 4×4, n = 12, the same literal material, pinched on the faces
+    (N_y = N_z = 0.05) and compressed (N_x = 0.3): measured 12 of 48 interior
+    nodes through the faces without the term, none with it."""
+    lat = tb.CartesianLattice(4, 4, 12, 2.6)
+
+    def model(extra):
+        return tb.Model(lat, [tb.Bending(0.01, 0.1), tb.Springs(1e-4), tb.NonOverlap(1e-3, 1.0),
+                              tb.PinchLoad(0.05, 0.05), tb.AxialLoad(0.3)] + extra,
+                        boundary=[tb.Clamped(10.0), tb.Pinned(10.0)])
+
+    free, held = model([]), model([tb.Containment(10.0, margin=0.05)])
+    res_free = tb.minimize(free, free.initial_state(0), method="scipy", gtol=1e-5, max_iter=3000)
+    res_held = tb.minimize(held, held.initial_state(0), method="scipy", gtol=1e-5, max_iter=3000)
+    assert bool(res_free.converged) and bool(res_held.converged)
+    assert nodes_outside(free, res_free.q) >= 6
+    assert nodes_outside(held, res_held.q) == 0
