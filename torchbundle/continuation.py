@@ -246,7 +246,9 @@ class Consistency:
     loads: (M,) loads; fractions: (M,) fraction of the S seeds with ``label``;
     labels: M lists of S labels; converged: M lists of S bools;
     critical: the lowest load whose fraction reaches ``level`` (None if none
-    does); level, label, seeds: as given; wall_time: seconds.
+    does); level, label, seeds: as given; wall_time: seconds; lines: M lists
+    of S ``[breaking lines, lines meeting the thesis's literal test]`` (the
+    counts behind a breakthrough label).
     """
 
     loads: list
@@ -258,6 +260,7 @@ class Consistency:
     label: str
     seeds: list
     wall_time: float
+    lines: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -304,7 +307,7 @@ def seed_consistency(build: Callable, loads: Sequence[float], seeds: Sequence[in
         raise ValueError(f"level must be a fraction in (0, 1], got {level!r}")
     t0 = time.perf_counter()
     S = len(seeds)
-    fractions, labels, conv = [], [], []
+    fractions, labels, conv, lines = [], [], [], []
     if all_at_once:
         lt = torch.tensor(loads, dtype=torch.float64).repeat_interleave(S)
         model = build(lt)
@@ -314,6 +317,7 @@ def seed_consistency(build: Callable, loads: Sequence[float], seeds: Sequence[in
         cls = classify(model, res.q, thresholds)
         for i, load in enumerate(loads):
             lab = cls.labels[i * S:(i + 1) * S]
+            lines.append(_lines(cls.measures[i * S:(i + 1) * S]))
             labels.append(lab)
             conv.append([bool(c) for c in res.converged[i * S:(i + 1) * S]])
             fractions.append(sum(v == label for v in lab) / S)
@@ -325,7 +329,9 @@ def seed_consistency(build: Callable, loads: Sequence[float], seeds: Sequence[in
             q0 = model.initial_state(seeds, amplitude)
             res = minimize(model, q0, method="batched", gtol=gtol, max_iter=max_iter, time_limit=time_limit,
                            on_nonfinite="return")
-            lab = classify(model, res.q, thresholds).labels
+            cls = classify(model, res.q, thresholds)
+            lab = cls.labels
+            lines.append(_lines(cls.measures))
             labels.append(lab)
             conv.append([bool(c) for c in res.converged])
             fractions.append(sum(v == label for v in lab) / S)
@@ -333,7 +339,11 @@ def seed_consistency(build: Callable, loads: Sequence[float], seeds: Sequence[in
                 callback(load, fractions[-1], lab)
     critical = next((p for p, f in zip(loads, fractions) if f >= level), None)
     return Consistency(loads, fractions, labels, conv, critical, float(level), label, seeds,
-                       time.perf_counter() - t0)
+                       time.perf_counter() - t0, lines)
+
+
+def _lines(measures: list) -> list:
+    return [[len(m["breakthrough_lines"]), m["breakthrough_lines_literal"]] for m in measures]
 
 
 __all__ = ["Step", "ContinuationResult", "continuation", "Consistency", "seed_consistency"]

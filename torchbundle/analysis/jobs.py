@@ -188,9 +188,9 @@ def breakthrough_np02(cfg, outdir: Path) -> dict:
     from ..lattice import AxisymmetricLattice
     from . import plots
 
-    p = _params(cfg, {"n": 20, "np": 0.2, "loads": [0.4, 0.5, 0.6, 0.7, 0.8], "seeds": [0, 1, 2, 3],
-                      "level": 0.5, "gtol": 1e-5, "max_iter": 3000, "time_limit": 30.0, "path": True,
-                      "animate": True})
+    p = _params(cfg, {"n": None, "np": 0.2, "loads": [0.5, 0.55, 0.6, 0.65, 0.7, 0.8],
+                      "seeds": [0, 1, 2, 3, 4, 5], "level": 0.5, "gtol": 1e-5, "max_iter": 3000,
+                      "time_limit": 45.0, "path": True, "animate": True})
     outdir = Path(outdir)
     lat_cfg = OmegaConf.to_container(cfg.lattice, resolve=True)
     n = int(p["n"]) if p["n"] else int(lat_cfg["n"])
@@ -251,7 +251,7 @@ def phase_diagram_asm(cfg, outdir: Path) -> dict:
     from . import plots
     from .classify import classify
 
-    p = _params(cfg, {"n": 16, "nx": [0.0, 0.2, 0.4, 0.6, 0.8], "np": [0.0, 0.1, 0.2], "seed": 0, "gtol": 1e-5,
+    p = _params(cfg, {"n": None, "nx": [0.0, 0.2, 0.4, 0.6, 0.8], "np": [0.0, 0.1, 0.2], "seed": 0, "gtol": 1e-5,
                       "max_iter": 3000, "time_limit": 240.0})
     outdir = Path(outdir)
     lat_cfg = OmegaConf.to_container(cfg.lattice, resolve=True)

@@ -4,8 +4,8 @@
 # N_x = 0.61 and 0.64): each axial load solved from several random seeds in
 # one batched solve, the critical load the lowest whose breakthrough fraction
 # reaches `level`; plus a continuation from seed 0 and its animation.
-# The project's default material (conf/config.yaml), at a moderate n to stay
-# affordable on one thread (raise params.n, seeds, max_iter for a real study).
+# The project's default (calibrated) material and lattice (conf/config.yaml);
+# params.n, when set, overrides lattice.n (null: the lattice's own n).
 #   python -m torchbundle experiment=analysis/breakthrough_np02
 defaults:
   - override /lattice: axisymmetric
@@ -17,13 +17,13 @@ loads:
   nx: 0.6
   np: 0.2
 params:
-  n: 20
+  n: null
   np: 0.2
-  loads: [0.4, 0.5, 0.6, 0.7, 0.8]
-  seeds: [0, 1, 2, 3]
+  loads: [0.5, 0.55, 0.6, 0.65, 0.7, 0.8]
+  seeds: [0, 1, 2, 3, 4, 5]
   level: 0.5
   gtol: 1.0e-5
   max_iter: 3000
-  time_limit: 30.0
+  time_limit: 45.0
   path: true
   animate: true

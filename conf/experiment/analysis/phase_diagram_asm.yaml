@@ -10,9 +10,9 @@ defaults:
 name: phase_diagram_asm
 job: torchbundle.analysis.jobs.phase_diagram_asm
 params:
-  n: 16
-  nx: [0.0, 0.2, 0.4, 0.6, 0.8]
-  np: [0.0, 0.1, 0.2]
+  n: null
+  nx: [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8]
+  np: [0.0, 0.05, 0.1, 0.15, 0.2]
   seed: 0
   gtol: 1.0e-5
   max_iter: 3000
