@@ -219,7 +219,11 @@ def critical_load(build: Callable[[float], Model], lo: float, hi: float, q: torc
         q: (2, F, n) state whose stability is tested; default the reference
             state ``q = 0`` (straight filaments, an equilibrium under any
             axial load). The state is held fixed: for the straight state this
-            is the classical bifurcation (Euler) load.
+            is the classical bifurcation (Euler) load. ``q = 0`` is an
+            equilibrium only when no term pushes there: the non-overlap
+            penalty ``C1 exp(-C2 u)`` has a non-zero slope at ``u = 1`` and
+            swells a bundle (an axisymmetric 5×15 bundle has ``λ_min < 0`` at
+            ``q = 0`` with no load at all); pass a solved state instead.
         rtol: relative tolerance in the load.
         max_evals: limit on Hessian eigen-solves.
         **eig_kwargs: passed to :func:`lowest_eigenvalues` (``method``, ``tol``...).
