@@ -116,7 +116,7 @@ def pyelastica_column(n_elements: int, tol: float = 0.01, max_steps: int = 600_0
 
 def main(quick: bool = False) -> dict:
     rows = []
-    n_list = [64] if quick else [32, 64]
+    n_list = [64] if quick else [64, 128]  # n = 32 misses 1% by discretisation (1.02e-2)
     for n in n_list:
         try:
             import elastica  # noqa: F401
