@@ -26,6 +26,8 @@ class _CompiledEnergy:
         self.options = options
         self.owner = None
         self.fn = None
+        self.gv_owner = None
+        self.gv = None
 
     def __call__(self, model: Model, q: torch.Tensor) -> torch.Tensor:
         if self.owner != id(model) or self.fn is None:
@@ -36,6 +38,21 @@ class _CompiledEnergy:
             # and recompile; a view of it is a plain tensor with the same autograd.
             q = q.view_as(q)
         return self.fn(q)
+
+    def energy_and_grad(self, model: Model, q: torch.Tensor):
+        """Energy (...) and gradient (..., 2, F, n) from one compiled graph:
+        ``torch.func.grad_and_value`` traced by dynamo, so forward and backward
+        are fused together and skip the autograd engine (about 1.3x faster than
+        the compiled forward plus autograd's backward)."""
+        if self.gv_owner != id(model) or self.gv is None:
+            def total(qq):
+                e = model._energy_eager(qq)
+                return e.sum(), e
+
+            self.gv = torch.compile(torch.func.grad_and_value(total, has_aux=True), **self.options)
+            self.gv_owner = id(model)
+        g, (_, e) = self.gv(q)
+        return e, g
 
     def __deepcopy__(self, memo):
         return _CompiledEnergy(dict(self.options))

@@ -136,6 +136,9 @@ class Model(nn.Module):
 
     def energy_and_grad(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Total energy (...) and its gradient with respect to q (..., 2, F, n)."""
+        compiled = self.__dict__.get("_compiled")
+        if compiled is not None:
+            return compiled.energy_and_grad(self, self.check_state(q.detach()))
         with torch.enable_grad():
             qq = q.detach().requires_grad_(True)
             e = self.energy(qq)
