@@ -54,29 +54,6 @@ def _version_tuple(v: str) -> tuple:
 
 
 @contextlib.contextmanager
-def atomic_write(path, mode: str = "wb") -> Iterator[Any]:
-    """Open a temporary file next to ``path``; on success it replaces ``path``.
-
-    On an exception the temporary file is removed and ``path`` is untouched.
-    The temporary name keeps ``path``'s suffix (writers that go by it work).
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
-    try:
-        with os.fdopen(fd, mode) as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        _make_readable(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
-@contextlib.contextmanager
 def atomic_path(path) -> Iterator[Path]:
     """A temporary path next to ``path`` (same suffix) for writers that take a
     file name (PyVista); it is renamed to ``path`` on success."""
@@ -92,6 +69,20 @@ def atomic_path(path) -> Iterator[Path]:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+@contextlib.contextmanager
+def atomic_write(path, mode: str = "wb") -> Iterator[Any]:
+    """Open a temporary file next to ``path``; on success it replaces ``path``.
+
+    On an exception the temporary file is removed and ``path`` is untouched.
+    The temporary name keeps ``path``'s suffix (writers that go by it work).
+    """
+    with atomic_path(path) as tmp:
+        with open(tmp, mode) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
 
 
 def write_json(path, data: dict) -> Path:

@@ -25,6 +25,17 @@ def _plt():
     return plt
 
 
+def _finish(plt, fig, ax, path, title) -> Path:
+    """Title, layout, save at 120 dpi, close: the common end of every figure."""
+    if title:
+        ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def load_response(path, loads, shortening, deflection, *, down=None, critical=None, xlabel="axial load $N_x$",
                   title=None) -> Path:
     """End shortening and maximum lateral deflection against load.
@@ -73,13 +84,7 @@ def eigenvalues_vs_load(path, loads, eigenvalues, *, critical=None, xlabel="axia
     ax.set_ylabel("lowest Hessian eigenvalues")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    if title:
-        ax.set_title(title, fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _finish(plt, fig, ax, path, title)
 
 
 def convergence(path, ns, errors: dict, *, title=None) -> Path:
@@ -95,13 +100,7 @@ def convergence(path, ns, errors: dict, *, title=None) -> Path:
     ax.set_ylabel("relative error of the critical load")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, which="both")
-    if title:
-        ax.set_title(title, fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _finish(plt, fig, ax, path, title)
 
 
 def phase_diagram(path, nx: Sequence[float], np_: Sequence[float], labels, *, converged=None, folded=None,
@@ -128,13 +127,7 @@ def phase_diagram(path, nx: Sequence[float], np_: Sequence[float], labels, *, co
     ax.set_xlabel("axial load $N_x$")
     ax.set_ylabel("radial pinch $N_p$")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    if title:
-        ax.set_title(title, fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _finish(plt, fig, ax, path, title)
 
 
 def consistency(path, loads, fractions, *, level=None, critical=None, label="breakthrough", title=None) -> Path:
@@ -152,13 +145,7 @@ def consistency(path, loads, fractions, *, level=None, critical=None, label="bre
     ax.grid(alpha=0.3)
     if level is not None or critical is not None:
         ax.legend(fontsize=8)
-    if title:
-        ax.set_title(title, fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _finish(plt, fig, ax, path, title)
 
 
 def animate_path(path, model_of_load, steps, *, size=(900, 320), fps=2) -> Path:
