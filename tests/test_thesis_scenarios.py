@@ -1,0 +1,49 @@
+"""Every thesis scenario (conf/experiment/thesis/) runs end to end at a reduced size.
+
+The full-size runs and what they show are in the README's "Thesis scenarios"
+table (experiments/calibration/run_scenarios.sh makes them); here each config
+is solved on a small lattice so that a broken scenario fails the suite.
+"""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+
+from torchbundle import cli
+from torchbundle.analysis.classify import LABELS
+
+CONF = Path(__file__).resolve().parent.parent / "conf"
+SCENES = sorted(p.stem for p in (CONF / "experiment" / "thesis").glob("*.yaml"))
+# Reduced sizes: 3x3 Cartesian (one interior filament), 2 rings of 5 axisymmetric, n = 6.
+REDUCED = {"cartesian": ["lattice.l=3", "lattice.m=3"], "axisymmetric": ["lattice.l=2", "lattice.m=5"]}
+
+
+def test_all_fifteen_scenarios_are_there():
+    assert len(SCENES) == 15
+
+
+@pytest.mark.parametrize("scene", SCENES)
+def test_scenario_runs_end_to_end_at_reduced_size(scene, tmp_path):
+    with initialize_config_dir(config_dir=str(CONF), version_base=None):
+        full = compose(config_name="config", overrides=[f"experiment=thesis/{scene}"])
+        cfg = compose(config_name="config", overrides=[
+            f"experiment=thesis/{scene}", *REDUCED[full.lattice.kind], "lattice.n=6", "render=off",
+            "solver.max_iter=3000", "solver.time_limit=60", f"outdir={tmp_path}"])
+    assert cfg.name == scene
+    s = cli.run(cfg)
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    assert (tmp_path / "result.npz").is_file()
+    assert on_disk["energy"] == pytest.approx(s["energy"]) and np.isfinite(s["energy"])
+    assert s["label"] in LABELS
+    assert s["converged"], s["message"]
+    # The scenario's own loads reach the model: each nonzero load is an assembled term.
+    names = set(s["energies"])
+    loads = full.loads
+    assert (loads.nx != 0) == ("axial" in names)
+    assert (loads.nrot != 0) == ("rotation" in names)
+    if full.lattice.kind == "cartesian":
+        assert (loads.ny != 0 or loads.nz != 0) == ("pinch" in names)
+    else:
+        assert (loads.np != 0) == ("radial_pinch" in names)
