@@ -119,6 +119,18 @@ def save(name: str, data: dict) -> Path:
     return path
 
 
+def save_figure(fig, name: str) -> Path:
+    """Lay out ``fig``, write it to results/<name> at 120 dpi and close it."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    path = RESULTS / name
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def table(rows: list[dict], cols: list[str], fmt: dict | None = None) -> str:
     """A plain-text (markdown) table of ``rows``."""
     fmt = fmt or {}

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import math
 import time
 
 import common  # noqa: F401  (threads first)
@@ -24,7 +23,7 @@ import numpy as np
 import torch
 
 import torchbundle as tb
-from common import RESULTS, save, table
+from common import save, save_figure, table
 from peer import elastica_shortening, torchbundle_column
 from sweep import newton_krylov
 
@@ -161,10 +160,7 @@ def plot(rows):
         ax.grid(True, which="both", alpha=0.3)
     axes[0].legend(fontsize=7)
     fig.suptitle("Run time against error (3x8x20 bundle, Nx = 0.3), one thread")
-    fig.tight_layout()
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    fig.savefig(RESULTS / "pareto.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, "pareto.png")
 
 
 if __name__ == "__main__":

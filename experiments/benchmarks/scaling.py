@@ -118,7 +118,7 @@ def plot(rows):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from common import RESULTS
+    from common import save_figure
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
     for kind, mk in (("single", "o-"), ("batch", "s--")):
@@ -133,10 +133,7 @@ def plot(rows):
         ax.set_xlabel("nodes")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    fig.savefig(RESULTS / "scaling.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, "scaling.png")
 
 
 if __name__ == "__main__":
