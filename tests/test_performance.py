@@ -36,7 +36,7 @@ def test_row_gather_volumes_equal_flat_layout(lat):
     model = tb.Model(lat, [tb.NonOverlap(0.05, 1.3)])
     q = random_state((2,) + model.state_shape, 1)  # a batch of two states
     geom = model.geometry(q)
-    fast = corner_volumes(geom.x_before, geom.x_after, lat.cells).flatten(-3)
+    fast = (corner_volumes(geom.xc_before, geom.xc, lat.cells) / 6).movedim(-3, -1).flatten(-3)
     flat = signed_volumes(geom.x.flatten(-3, -2), tetrahedron_layout(lat.cells, lat.n))
     assert fast.shape == flat.shape == (2, lat.cells.shape[0] * lat.n * (4 if lat.cell_size == 4 else 3))
     torch.testing.assert_close(fast, flat, rtol=1e-13, atol=1e-15)
@@ -148,6 +148,8 @@ def test_compile_rejects_bad_input():
         tb.compile(model, dynamic="yes")
     with pytest.raises(TypeError, match="fullgraph"):
         tb.compile(model, fullgraph=1)
+    with pytest.raises(TypeError, match="cpp_wrapper must be None, True or False"):
+        tb.compile(model, cpp_wrapper="on")
     with pytest.raises(TypeError, match="model must be a torchbundle Model"):
         tb.uncompile("model")
 
@@ -155,6 +157,8 @@ def test_compile_rejects_bad_input():
 def test_compile_and_uncompile_are_flags_on_the_model():
     model, _ = small_batch()
     assert tb.compile(model) is model and tb.is_compiled(model)
+    assert model._compiled.options["options"] == {"cpp_wrapper": True}  # the default on the CPU
+    assert "options" not in tb.compile(model, cpp_wrapper=False)._compiled.options
     assert tb.is_compiled(copy.deepcopy(model))
     assert tb.uncompile(model) is model and not tb.is_compiled(model)
 

@@ -104,16 +104,22 @@ def test_float32_bending_keeps_full_precision_at_small_angles(angle):
 @pytest.mark.parametrize("gap", [0.3, 1e-3, 1e-5, 1e-9, 0.0])
 @pytest.mark.parametrize("angle", [0, 1])
 def test_fold_energy_and_gradient_are_finite(dtype, gap, angle):
-    """A joint folded back to within ``gap`` of π (in θ or φ): the clamp of
-    ``1 + p`` keeps the energy huge but finite and the gradient finite."""
+    """A joint folded back to within ``gap`` of π (in θ or φ): the energy is
+    huge but finite and the gradient finite (the clamp of ``1 + p`` in
+    float32; in float64 the chord form stays exact down to π's rounding)."""
     model = rod(4, boundary=[], dtype=dtype)
     q = torch.zeros(2, 1, 4, dtype=dtype)
     q[angle, 0, 2:] = math.pi - gap
     e, g = model.energy_and_grad(q)
     assert torch.isfinite(e) and torch.isfinite(g).all()
+    if dtype == F64 and 0 < gap <= 1e-3:
+        # float64 bends by MODEL.md's |t-t'|²/|t+t'|² (chord_ratio), exact to rounding at a fold:
+        # (2B/r) cot²(gap/2) = 8 cot²(gap/2), 3.2e19 at gap 1e-9
+        assert e.item() == pytest.approx(8 / math.tan(gap / 2) ** 2, rel=1e-6)
     if gap <= 1e-9:
-        # float64: 2 (2B/r)/sqrt(tiny) = 1.1e155; float32: 8/1e-30 * 2 = 1.6e31
-        assert e.item() > (1e150 if dtype == F64 else 1e30)
+        # float64, gap 0: |t+t'| is π's rounding, 1.2e-16: 8·4/1.5e-32 = 2e33;
+        # float32 (haversine, 1 + p clamped at 1e-30): 8/1e-30 * 2 = 1.6e31
+        assert e.item() > (1e19 if dtype == F64 else 1e30)
     if gap == 0.3:
         assert e.item() == pytest.approx(8 * math.tan((math.pi - 0.3) / 2) ** 2, rel=1e-5)
 

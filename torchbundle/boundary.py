@@ -35,8 +35,8 @@ class Pinned(BoundaryCondition):
 
     def energy(self, geom: Geometry) -> torch.Tensor:
         lat = geom.lattice
-        end = geom.x[..., :, -1, 1:] - lat.axis
-        return self.c3 * ((end - self.target(lat)) ** 2).sum((-1, -2))
+        end = geom.xc[..., 1:, :, -1] - lat.axis[:, None]  # (..., 2, F)
+        return self.c3 * ((end - self.target(lat).transpose(-1, -2)) ** 2).sum((-1, -2))
 
 
 class Clamped(BoundaryCondition):

@@ -59,7 +59,7 @@ class _CompiledEnergy:
 
 
 def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = True, mode: str | None = None,
-            **options) -> Model:
+            cpp_wrapper: bool | None = None, **options) -> Model:
     """Make ``model.energy`` (and so ``energy_and_grad`` and every solver) run
     through ``torch.compile``. Returns the same model, changed in place.
 
@@ -70,6 +70,11 @@ def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = Tru
         fullgraph: require one graph, no fallback to eager (the energy path
             has no graph breaks).
         mode: ``torch.compile`` mode (``None``, ``"reduce-overhead"``, ...).
+        cpp_wrapper: run the compiled graph from inductor's C++ wrapper
+            instead of its Python one. ``None`` (default): on for a model on
+            the CPU, where it saves about 10% of an evaluation of the
+            thesis-sized bundle (some 70 buffers are allocated per call), at
+            the cost of about 10 s more on the first, cold compile.
         **options: inductor options passed as ``torch.compile(options=...)``.
 
     ``Model.energies`` (the per-term split, for reports) stays eager, and so
@@ -82,6 +87,12 @@ def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = Tru
         raise TypeError(f"dynamic must be None, True or False, got {dynamic!r}")
     if not isinstance(fullgraph, bool):
         raise TypeError(f"fullgraph must be True or False, got {fullgraph!r}")
+    if cpp_wrapper not in (None, True, False):
+        raise TypeError(f"cpp_wrapper must be None, True or False, got {cpp_wrapper!r}")
+    if cpp_wrapper is None:
+        cpp_wrapper = model.device.type == "cpu"
+    if cpp_wrapper:
+        options = dict(options, cpp_wrapper=True)
     kw = dict(dynamic=dynamic, fullgraph=fullgraph, mode=mode)
     if options:
         kw["options"] = options

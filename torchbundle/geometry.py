@@ -1,11 +1,31 @@
-"""Angles -> tangents -> nodes (MODEL.md §1), and the geometry a term sees."""
-from __future__ import annotations
+"""Angles -> tangents -> nodes (MODEL.md §1), and the geometry a term sees.
 
-from dataclasses import dataclass, field
+Two layouts of the same numbers:
+
+* component-first, ``(..., 3, F, n)``: each of x, y, z is a contiguous
+  (F, n) block. The built-in terms work on these: every loop runs along a
+  filament with unit stride, so compiled code vectorises (the node-last
+  layout stores 3-vectors with a stride of 3 and does not);
+* node-last, ``(..., F, n, 3)`` and ``(..., F, n+1, 3)``: one 3-vector per
+  node, the natural layout for custom terms and for reports.
+"""
+from __future__ import annotations
 
 import torch
 
 from .lattice import Lattice
+
+
+def tangent_components(q: torch.Tensor) -> torch.Tensor:
+    """Unit tangents ``(cos θ cos φ, sin θ cos φ, sin φ)``, component-first (..., 3, F, n)."""
+    theta, phi = q[..., 0, :, :], q[..., 1, :, :]
+    cphi = torch.cos(phi)
+    return torch.stack((torch.cos(theta) * cphi, torch.sin(theta) * cphi, torch.sin(phi)), dim=-3)
+
+
+def node_components(tc: torch.Tensor, base: torch.Tensor, r: float) -> torch.Tensor:
+    """Nodes ``k = 1..n``, ``base[f] + r Σ_{s≤k} t[f,s]``, component-first (..., 3, F, n)."""
+    return torch.cumsum(tc, dim=-1) * r + base.t()[..., None]
 
 
 def tangents(q: torch.Tensor) -> torch.Tensor:
@@ -34,9 +54,29 @@ def half_angle_ratio(theta1, phi1, theta2, phi2):
     """
     one_minus_p = 2 * torch.sin(0.5 * (phi1 - phi2)) ** 2 + 2 * torch.cos(phi1) * torch.cos(phi2) * torch.sin(
         0.5 * (theta1 - theta2)) ** 2
-    tiny = torch.finfo(one_minus_p.dtype).tiny ** 0.5 if one_minus_p.dtype == torch.float64 else 1e-30
-    one_plus_p = torch.clamp_min(2 - one_minus_p, tiny)
+    one_plus_p = torch.clamp_min(2 - one_minus_p, fold_floor(one_minus_p.dtype))
     return one_minus_p / one_plus_p
+
+
+def fold_floor(dtype: torch.dtype) -> float:
+    """The smallest ``|t1 + t2|²``-like denominator a bending ratio divides by
+    (see :func:`half_angle_ratio`): sqrt(tiny) in float64, 1e-30 otherwise."""
+    return torch.finfo(dtype).tiny ** 0.5 if dtype == torch.float64 else 1e-30
+
+
+def chord_ratio(tc: torch.Tensor) -> torch.Tensor:
+    """MODEL.md §3's ``|t_k - t_{k+1}|² / |t_k + t_{k+1}|²`` per joint,
+    (..., F, n-1), from component-first tangents (..., 3, F, n).
+
+    Trig-free, so compiled code reuses the tangents. Its relative error at a
+    joint angle α is about ε/α (ε the dtype's epsilon) where the tangents are
+    far from +x, 2e-12 at α = 1e-4 in float64: :class:`~torchbundle.Bending`
+    uses it in float64 and :func:`half_angle_ratio` (full precision at any α)
+    in lower precisions. The denominator is clamped as there.
+    """
+    a, b = tc[..., :-1], tc[..., 1:]
+    dm, dp = a - b, a + b
+    return (dm * dm).sum(-3) / torch.clamp_min((dp * dp).sum(-3), fold_floor(tc.dtype))
 
 
 def safe_norm(v: torch.Tensor, dim: int = -1) -> torch.Tensor:
@@ -46,30 +86,69 @@ def safe_norm(v: torch.Tensor, dim: int = -1) -> torch.Tensor:
     return torch.where(nonzero, torch.sqrt(torch.where(nonzero, sq, torch.ones_like(sq))), torch.zeros_like(sq))
 
 
-@dataclass
 class Geometry:
     """What an energy term sees of a state.
 
-    q: (..., 2, F, n) angles; t: (..., F, n, 3) unit tangents;
-    x: (..., F, n+1, 3) nodes; lattice: the lattice (index tensors, base, ...).
+    Always there:
+
+    * ``q`` (..., 2, F, n): the angles (also ``theta``, ``phi``, (..., F, n));
+    * ``lattice``: the lattice (index tensors, ``base``, ``r``, ...);
+    * component-first (contiguous per component; what the built-in terms use):
+      ``tc`` (..., 3, F, n) tangents, ``xc`` (..., 3, F, n) nodes ``k = 1..n``
+      and ``xc_before`` (..., 3, F, n) nodes ``k-1`` of the same slices;
+    * node-last views of the same numbers: ``t`` (..., F, n, 3),
+      ``x_after`` and ``x_before`` (..., F, n, 3), and ``x`` (..., F, n+1, 3)
+      with ``x[..., f, 0, :] = base[f]`` (built on first use).
+
+    ``Geometry(q, t, x, lattice)`` takes node-last tangents and nodes as they
+    are (any nodes, for tests and custom geometries);
+    :meth:`from_angles` builds the component-first arrays from the angles
+    and is what :class:`~torchbundle.Model` uses. There ``xc_before`` is
+    ``xc - r tc``, a full array rather than a shifted slice of the nodes, so
+    no term's backward pays for padding a slice.
     """
 
-    q: torch.Tensor
-    t: torch.Tensor
-    x: torch.Tensor
-    lattice: Lattice
+    def __init__(self, q: torch.Tensor, t: torch.Tensor, x: torch.Tensor, lattice: Lattice):
+        self.q, self.lattice = q, lattice
+        self._t, self._x = t, x
+        self.tc = t.movedim(-1, -3)
+        self.xc = x[..., 1:, :].movedim(-1, -3)
+        self.xc_before = x[..., :-1, :].movedim(-1, -3)
 
-    # Shared slices (views): x_before = nodes k-1 and x_after = nodes k of
-    # slices k = 1..n, each (..., F, n, 3). Every term that needs them takes
-    # the same view, so autograd materialises each slice's backward once.
-    x_before: torch.Tensor = field(default=None, repr=False)
-    x_after: torch.Tensor = field(default=None, repr=False)
+    @classmethod
+    def from_angles(cls, q: torch.Tensor, lattice: Lattice) -> "Geometry":
+        tc = tangent_components(q)
+        xc = node_components(tc, lattice.base, lattice.r)
+        geom = cls.__new__(cls)
+        geom.q, geom.lattice = q, lattice
+        geom._t = geom._x = None
+        geom.tc, geom.xc = tc, xc
+        geom.xc_before = xc - lattice.r * tc
+        return geom
 
-    def __post_init__(self):
-        if self.x_before is None:
-            self.x_before = self.x[..., :-1, :]
-        if self.x_after is None:
-            self.x_after = self.x[..., 1:, :]
+    @property
+    def t(self) -> torch.Tensor:
+        if self._t is None:
+            self._t = self.tc.movedim(-3, -1)
+        return self._t
+
+    @property
+    def x(self) -> torch.Tensor:
+        if self._x is None:
+            after = self.x_after
+            base = self.lattice.base[:, None, :].to(after.dtype).expand(after.shape[:-2] + (1, 3))
+            self._x = torch.cat((base, after), dim=-2)
+        return self._x
+
+    @property
+    def x_after(self) -> torch.Tensor:
+        """Nodes ``k = 1..n`` (..., F, n, 3), a view of :attr:`xc`."""
+        return self.xc.movedim(-3, -1)
+
+    @property
+    def x_before(self) -> torch.Tensor:
+        """Nodes ``k-1`` of slices ``k = 1..n`` (..., F, n, 3), a view of :attr:`xc_before`."""
+        return self.xc_before.movedim(-3, -1)
 
     @property
     def theta(self) -> torch.Tensor:
@@ -83,7 +162,6 @@ class Geometry:
     def batch_shape(self) -> torch.Size:
         return self.q.shape[:-3]
 
-    @classmethod
-    def from_angles(cls, q: torch.Tensor, lattice: Lattice) -> "Geometry":
-        t = tangents(q)
-        return cls(q=q, t=t, x=positions(t, lattice.base, lattice.r), lattice=lattice)
+    def __repr__(self) -> str:
+        return (f"Geometry(batch_shape={tuple(self.batch_shape)}, F={self.q.shape[-2]}, n={self.q.shape[-1]}, "
+                f"lattice={self.lattice.kind})")

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import torch
 
-from ..geometry import Geometry, half_angle_ratio
+from ..geometry import Geometry, chord_ratio, half_angle_ratio
 from .base import EnergyTerm, per_scene
 
 
@@ -29,7 +29,15 @@ class Bending(EnergyTerm):
         return bool((self.b_int == 0).all() and (self.b_ext == 0).all())
 
     def density(self, geom: Geometry) -> torch.Tensor:
-        """``(1-p)/(1+p)`` per joint, (..., F, n-1)."""
+        """``(1-p)/(1+p)`` per joint, (..., F, n-1).
+
+        In float64, MODEL.md's ``|t-t'|²/|t+t'|²`` from the tangents the other
+        terms use too (no trig of its own: in a compiled graph this is most of
+        the bending's cost); in lower precisions the haversine form, which
+        keeps full precision at every joint angle
+        (:func:`~torchbundle.geometry.chord_ratio` gives the trade-off)."""
+        if geom.q.dtype == torch.float64:
+            return chord_ratio(geom.tc)
         th, ph = geom.theta, geom.phi
         return half_angle_ratio(th[..., :-1], ph[..., :-1], th[..., 1:], ph[..., 1:])
 

@@ -157,7 +157,7 @@ class Containment(EnergyTerm):
 
     def excess(self, geom: Geometry) -> torch.Tensor:
         """``ρ - ρ_b`` of every interior node, (..., I, n) for layers k = 1..n; > 0 outside the sheath."""
-        x = geom.x[..., 1:, 1:].transpose(-3, -2)  # (..., n, F, 2), layer-major
+        x = geom.x_after[..., 1:].transpose(-3, -2)  # (..., n, F, 2), layer-major
         a = x[..., self.ring, :]
         c = a.mean(-2, keepdim=True)
         ex = sheath_excess(x[..., self.interior, :] - c, a - c)  # (..., n, I)

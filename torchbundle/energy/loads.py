@@ -25,7 +25,7 @@ class AxialLoad(EnergyTerm):
         return bool((self.force == 0).all())
 
     def energy(self, geom: Geometry) -> torch.Tensor:
-        return self.force * geom.x[..., :, -1, 0].sum(-1)
+        return self.force * geom.xc[..., 0, :, -1].sum(-1)
 
 
 class PinchLoad(EnergyTerm):
@@ -45,9 +45,9 @@ class PinchLoad(EnergyTerm):
 
     def energy(self, geom: Geometry) -> torch.Tensor:
         lat = geom.lattice
-        u = geom.x[..., 1:, :] - lat.base[:, None, :]  # (..., F, n, 3)
-        sy = (u[..., 1].sum(-1) * lat.face_y).sum(-1)
-        sz = (u[..., 2].sum(-1) * lat.face_z).sum(-1)
+        u = (geom.xc[..., 1:, :, :] - lat.base[:, 1:].t()[..., None]).sum(-1)  # Σ_k u, (..., 2, F): y and z
+        sy = (u[..., 0, :] * lat.face_y).sum(-1)
+        sz = (u[..., 1, :] * lat.face_z).sum(-1)
         return self.force_y * sy + self.force_z * sz
 
 
@@ -77,10 +77,10 @@ class RadialPinchLoad(EnergyTerm):
 
     def energy(self, geom: Geometry) -> torch.Tensor:
         lat = geom.lattice
-        xb = geom.x[..., self.index, :, :]
-        rho = radial_distance(xb, lat.axis)  # (..., B, n+1)
+        yz = geom.xc[..., 1:, :, :].index_select(geom.xc.ndim - 2, self.index) - lat.axis[:, None, None]
+        rho = safe_norm(yz, dim=-3)  # (..., B, n), nodes k = 1..n
         rho0 = radial_distance(lat.base[self.index], lat.axis)
-        return self.force * (rho[..., 1:] - rho0[:, None]).sum((-1, -2))
+        return self.force * (rho - rho0[:, None]).sum((-1, -2))
 
 
 class RotationLoad(EnergyTerm):
@@ -98,8 +98,8 @@ class RotationLoad(EnergyTerm):
 
     def energy(self, geom: Geometry) -> torch.Tensor:
         lat = geom.lattice
-        u = geom.x[..., 1:, :] - lat.base[:, None, :]
-        return -self.force * (u.sum(-2) * lat.tangent).sum((-1, -2))
+        u = (geom.xc - lat.base.t()[..., None]).sum(-1)  # Σ_k (x[f,k] - base[f]), (..., 3, F)
+        return -self.force * (u * lat.tangent.t()).sum((-1, -2))
 
 
 __all__ = ["AxialLoad", "PinchLoad", "RadialPinchLoad", "RotationLoad", "radial_distance", "per_scene"]

@@ -43,26 +43,33 @@ def signed_volumes(x_flat: torch.Tensor, layout: torch.Tensor) -> torch.Tensor:
     return (e[..., 0, :] * torch.linalg.cross(e[..., 1, :], e[..., 2, :])).sum(-1) / 6.0
 
 
-def corner_volumes(x_before: torch.Tensor, x_after: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
-    """``w = e1·(e2×e3)/6`` of every tetrahedron, (..., C, n, T_cell), from the
-    nodes ``k-1`` and ``k`` of slices ``k = 1..n`` (each (..., F, n, 3), see
-    :attr:`Geometry.x_before`): the same values, in the same (cell, slice,
-    corner) order, as :func:`signed_volumes` over :func:`tetrahedron_layout`.
+def corner_volumes(xc_before: torch.Tensor, xc_after: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
+    """``6w = e1·(e2×e3)`` of every tetrahedron, (..., T_cell, C, n), from the
+    component-first nodes ``k-1`` and ``k`` of slices ``k = 1..n`` (each
+    (..., 3, F, n), see :attr:`Geometry.xc_before`): six times the values of
+    :func:`signed_volumes` over :func:`tetrahedron_layout`, ordered (corner,
+    cell, slice) instead of (cell, slice, corner).
 
-    The cells' columns are gathered as whole filaments (rows of (n, 3)) and
-    unbound, so the backward is one row-wise index_add per layer instead of
-    a scatter of 3-vectors per node and a zero-filled copy per slice.
+    The cells' columns are gathered as whole filaments (rows of n per
+    component), so the backward is one row-wise index_add per layer instead
+    of a scatter of 3-vectors per node, and every product runs along a
+    filament with unit stride.
     """
     tets = QUAD_TETS if cells.shape[1] == 4 else PRISM_TETS
     ncol, C = cells.shape[1], cells.shape[0]
     idx = cells.t().reshape(-1)
-    layers = [x.index_select(x.ndim - 3, idx).unflatten(-3, (ncol, C)).unbind(-4) for x in (x_before, x_after)]
+    # unbind, not indexing: its backward stacks the gradients instead of
+    # zero-filling a whole layer per corner (eager)
+    layers = [x.index_select(x.ndim - 2, idx).unflatten(-2, (ncol, C)).unbind(-3) for x in (xc_before, xc_after)]
     ws = []
     for o, p1, p2, p3 in tets:
         xo = layers[o[1]][o[0]]
-        e1, e2, e3 = (layers[p[1]][p[0]] - xo for p in (p1, p2, p3))
-        ws.append((e1 * torch.linalg.cross(e2, e3, dim=-1)).sum(-1))
-    return torch.stack(ws, dim=-1) / 6.0
+        e1, e2, e3 = (layers[p[1]][p[0]] - xo for p in (p1, p2, p3))  # each (..., 3, C, n)
+        a1, a2, a3 = e1.unbind(-3)
+        b1, b2, b3 = e2.unbind(-3)
+        c1, c2, c3 = e3.unbind(-3)
+        ws.append(a1 * (b2 * c3 - b3 * c2) + a2 * (b3 * c1 - b1 * c3) + a3 * (b1 * c2 - b2 * c1))
+    return torch.stack(ws, dim=-3)
 
 
 def penalty(u: torch.Tensor, c2: torch.Tensor) -> torch.Tensor:
@@ -109,15 +116,22 @@ class NonOverlap(EnergyTerm):
         self.register_buffer("layout", layout)
         self.register_buffer("v0", w0.abs())
         self.register_buffer("sign0", torch.sign(w0))
-        self.register_buffer("scale", torch.sign(w0) / w0.abs())  # u = w * sign0 / v0 in one multiply
+        # u = 6w * sign0 / (6 v0) in one multiply, laid out (corner, cell, slice) as corner_volumes
+        T_cell = 4 if lattice.cells.shape[1] == 4 else 3
+        per_corner = (torch.sign(w0) / (6.0 * w0.abs())).reshape(lattice.cells.shape[0], lattice.n, T_cell)
+        self.register_buffer("scale6", per_corner.permute(2, 0, 1).contiguous())
+
+    def _reduced(self, geom: Geometry) -> torch.Tensor:
+        """``u`` per tetrahedron, (..., T_cell, C, n), ordered as :func:`corner_volumes`."""
+        w6 = corner_volumes(geom.xc_before, geom.xc, geom.lattice.cells)
+        return w6 * self.scale6 if self.signed else w6.abs() * self.scale6.abs()
 
     def reduced_volumes(self, geom: Geometry) -> torch.Tensor:
-        """``u = V / V0`` per tetrahedron, (..., T), ordered (cell, slice, corner)."""
-        w = corner_volumes(geom.x_before, geom.x_after, geom.lattice.cells).flatten(-3)
-        return w * self.scale if self.signed else w.abs() / self.v0
+        """``u = V / V0`` per tetrahedron, (..., T), ordered (cell, slice, corner) as :func:`tetrahedron_layout`."""
+        return self._reduced(geom).movedim(-3, -1).flatten(-3)
 
     def energy(self, geom: Geometry) -> torch.Tensor:
         if self.layout.shape[0] == 0:
             return geom.q.new_zeros(geom.batch_shape)
-        u = self.reduced_volumes(geom)
-        return self.c1 * penalty(u, per_scene(self.c2, 1)).sum(-1)
+        u = self._reduced(geom)
+        return self.c1 * penalty(u, per_scene(self.c2, 3)).sum((-1, -2, -3))

@@ -28,14 +28,19 @@ def spring_strain_sq(x_flat: torch.Tensor, ends: torch.Tensor, d0: torch.Tensor)
     return ((d - d0) / d0) ** 2
 
 
-def _ends(x: torch.Tensor, pairs_ab: torch.Tensor, P: int):
-    """Filaments a and b of every pair, each (..., P, n, 3), from x (..., F, n, 3)."""
-    return x.index_select(x.ndim - 3, pairs_ab.reshape(-1)).unflatten(-3, (2, P)).unbind(-4)
+def _ends(xc: torch.Tensor, pairs_ab: torch.Tensor, P: int):
+    """Filaments a and b of every pair, each (..., 3, P, n), from component-first nodes (..., 3, F, n)."""
+    return xc.index_select(xc.ndim - 2, pairs_ab.reshape(-1)).unflatten(-2, (2, P)).unbind(-3)
 
 
 def _strain_sq(v: torch.Tensor, d0: torch.Tensor) -> torch.Tensor:
-    """``Σ ((|v| - d0)/d0)²`` over the last two non-vector dims, (...), for v (..., P, n, 3)."""
-    d = torch.linalg.vector_norm(v, dim=-1)
+    """``Σ ((|v| - d0)/d0)²`` over the pairs and slices, (...), for component-first v (..., 3, P, n).
+
+    ``|v| = sqrt(Σ v² + tiny)`` (``tiny`` the dtype's smallest normal
+    number): the same value wherever ``|v|² > 1e-284`` (float64), and a
+    zero, not NaN, gradient where two nodes coincide. (``linalg.vector_norm``
+    over the component dimension took 9x longer, eager.)"""
+    d = torch.sqrt((v * v).sum(-3) + torch.finfo(v.dtype).tiny)
     return (((d - d0) / d0) ** 2).sum((-1, -2))
 
 
@@ -66,15 +71,15 @@ class Springs(EnergyTerm):
         self.register_buffer("d0_diagonal", torch.linalg.vector_norm(x0[diagonal[:, 1]] - x0[diagonal[:, 0]], dim=-1))
 
     def energy(self, geom: Geometry) -> torch.Tensor:
-        # Whole filaments are gathered (rows of (n, 3)) for both ends of every
-        # pair, from nodes k-1 and k of each slice; the three spring families
-        # are differences of these. Same formula and order as spring_strain_sq
+        # Whole filaments are gathered (rows of n, per component) for both ends
+        # of every pair, from nodes k-1 and k of each slice; the three spring
+        # families are differences of these. Same formula as spring_strain_sq
         # over the flat layouts, but a row gather and its index_add backward
         # are far cheaper than gathering and scattering 3-vectors node by node.
         P = self.pairs_ab.shape[1]
-        a0, b0 = _ends(geom.x_before, self.pairs_ab, P)  # nodes k-1, k = 1..n
-        a1, b1 = _ends(geom.x_after, self.pairs_ab, P)   # nodes k
-        n = a1.shape[-2]
+        a0, b0 = _ends(geom.xc_before, self.pairs_ab, P)  # nodes k-1, k = 1..n
+        a1, b1 = _ends(geom.xc, self.pairs_ab, P)         # nodes k
+        n = a1.shape[-1]
         d0s = self.d0_straight.reshape(P, n)
         d0d = self.d0_diagonal.reshape(2, P, n)
         e_s = _strain_sq(b1 - a1, d0s)
