@@ -147,6 +147,45 @@ class _Tracker:
             raise _Converged
 
 
+class _ArrayTracker(_Tracker):
+    """The SciPy bridge's :class:`_Tracker`: the best state and gradient stay
+    the float64 arrays SciPy passes and become tensors only when read. For a
+    small model (one compiled filament, ~80 µs an evaluation) the half-dozen
+    tensor operations per evaluation of :meth:`_Tracker.record` were a third
+    of the solve."""
+
+    def __init__(self, gtol: float, time_limit: float | None, t0: float, shape, dtype, device):
+        self._shape, self._dtype, self._device = tuple(shape), dtype, device
+        self._x = self._g = None
+        super().__init__(gtol, time_limit, t0)
+        self._gg_max = gtol * gtol * math.prod(self._shape)  # RMS <= gtol  <=>  g·g <= gtol² N
+
+    def _tensor(self, a):
+        return None if a is None else torch.as_tensor(a.reshape(self._shape), dtype=self._dtype, device=self._device)
+
+    def _array(self, t):
+        return None if t is None else t.detach().cpu().numpy().astype(np.float64).ravel()
+
+    best_q = property(lambda self: self._tensor(self._x), lambda self, v: setattr(self, "_x", self._array(v)))
+    best_g = property(lambda self: self._tensor(self._g), lambda self, v: setattr(self, "_g", self._array(v)))
+
+    @property
+    def best_x(self) -> np.ndarray | None:
+        return self._x
+
+    def record_array(self, x: np.ndarray, f: float, g: np.ndarray) -> None:
+        """As :meth:`_Tracker.record`, for a finite ``f`` and ``g`` (the caller rejects the rest)."""
+        self.evals += 1
+        converged = float(g @ g) <= self._gg_max
+        if f <= self.best_e or converged:
+            self._x, self.best_e, self._g = np.array(x, dtype=np.float64), f, g
+        if converged:
+            raise _Converged
+        if self.time_limit is not None and time.perf_counter() - self.t0 > self.time_limit:
+            self.timed_out = True
+            raise _Converged
+
+
 def _backoff_value(tracker: _Tracker, huge: float) -> float:
     """The value a line search sees for a non-finite trial: above every energy
     seen, but moderate, so that its interpolation shrinks the step sensibly
@@ -164,13 +203,15 @@ def scipy_objective(model: Model, shape=None, *, counter: list | None = None) ->
     Pass it to any ``scipy.optimize.minimize`` method that takes a gradient.
     """
     shape = tuple(model.state_shape if shape is None else shape)
+    dtype, device = model.dtype, model.device
 
     def fun(x):
-        q = torch.as_tensor(np.asarray(x, dtype=np.float64).reshape(shape), dtype=model.dtype, device=model.device)
+        q = torch.as_tensor(np.asarray(x, dtype=np.float64).reshape(shape), dtype=dtype, device=device)
         e, g = model.energy_and_grad(q)
         if counter is not None:
             counter[0] += 1
-        return float(e.sum()), g.detach().cpu().numpy().astype(np.float64).ravel()
+        # g is a fresh tensor each call, so a float64 view of it needs no copy
+        return float(e.sum()), np.asarray(g.detach().cpu().numpy(), dtype=np.float64).ravel()
 
     return fun
 
@@ -386,19 +427,17 @@ def _scipy(model, q0, *, gtol, max_iter, time_limit, history_size, callback, on_
     import scipy.optimize
 
     t0 = time.perf_counter()
-    tracker = _Tracker(gtol, time_limit, t0)
+    tracker = _ArrayTracker(gtol, time_limit, t0, q0.shape, model.dtype, model.device)
     fun = scipy_objective(model, q0.shape)
-    shape = q0.shape
     history: list = []
     big = float(np.finfo(np.float64).max) / 4
 
     def tracked(x):
         f, g = fun(x)
-        q = torch.as_tensor(x.reshape(shape), dtype=model.dtype)
         if not (math.isfinite(f) and np.isfinite(g).all()):
             tracker.reject()
             return _backoff_value(tracker, big), np.zeros_like(g)
-        tracker.record(q, torch.tensor(f, dtype=torch.float64), torch.as_tensor(g.reshape(shape)))
+        tracker.record_array(x, f, g)
         return f, g
 
     it = [0]
@@ -429,7 +468,7 @@ def _scipy(model, q0, *, gtol, max_iter, time_limit, history_size, callback, on_
             if (tracker.best_q is None or tracker.blocked or it[0] >= max_iter or restart == 2
                     or not tracker.best_e < e_start):
                 break
-            x0 = tracker.best_q.detach().cpu().numpy().astype(np.float64).ravel()
+            x0 = tracker.best_x.copy()
     except KeyboardInterrupt as exc:
         _attach_partial(exc, model, tracker, q0, it[0], t0, "scipy", history)
         raise
