@@ -186,3 +186,21 @@ def test_compiled_energies_and_gradients_equal_eager(kind):
     x = q.numpy().ravel()
     hv = tb.scipy_hessp(compiled, q.shape)(x, np.ones_like(x))
     assert np.isfinite(hv).all()
+
+
+@pytest.mark.slow
+def test_compiled_batched_solve_equals_eager_batched_solve():
+    """A compiled model with per-scene (S,) coefficients, as the sweep uses it:
+    the batch's energies and gradients equal eager to 1e-12, and the batched
+    L-BFGS (whole batch each step when compiled) reaches the same minima."""
+    model, q0 = small_batch(3)
+    compiled = tb.compile(copy.deepcopy(model))
+    e0, g0 = model.energy_and_grad(q0)
+    e1, g1 = compiled.energy_and_grad(q0)
+    assert e1.shape == (3,)
+    assert float((e1 - e0).abs().max()) <= 1e-12 * float(e0.abs().max())
+    assert float((g1 - g0).abs().max()) <= 1e-12 * float(g0.abs().max())
+    a = tb.minimize(model, q0, method="batched", gtol=1e-6)
+    b = tb.minimize(compiled, q0, method="batched", gtol=1e-6)
+    assert bool(a.converged.all()) and bool(b.converged.all()), (a.message, b.message)
+    torch.testing.assert_close(b.energy, a.energy, rtol=1e-9, atol=1e-12)

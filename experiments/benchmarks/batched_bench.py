@@ -42,10 +42,22 @@ def main(quick: bool = False) -> dict:
         seq = [tb.minimize(model.select(s), q0[s], method="lbfgs", gtol=GTOL, max_iter=5000, on_nonfinite="return")
                for s in range(S)]
         t_seq = time.perf_counter() - t
+        # The same batch on a compiled model (the whole batch every step: one graph).
+        compiled, _ = bundle(S)
+        tb.compile(compiled)
+        t = time.perf_counter()
+        compiled.energy_and_grad(q0)
+        t_compile = time.perf_counter() - t
+        t = time.perf_counter()
+        res_c = tb.minimize(compiled, q0, method="batched", gtol=GTOL, max_iter=5000, on_nonfinite="return")
+        t_comp = time.perf_counter() - t
         e_seq = torch.stack([r.energy for r in seq])
         same = ((res.energy - e_seq).abs() <= 1e-6 * e_seq.abs()).float().mean().item()
         rows.append(dict(S=S, batched_s=t_batch, batched_v0_s=t_old, sequential_lbfgs_s=t_seq,
                          speedup_vs_sequential=t_seq / t_batch, speedup_vs_v0=t_old / t_batch,
+                         batched_compiled_s=t_comp, compile_s=t_compile,
+                         compiled_speedup_vs_sequential=t_seq / t_comp,
+                         converged_compiled=res_c.converged.float().mean().item(),
                          scenes_per_s=S / t_batch, converged=res.converged.float().mean().item(),
                          converged_sequential=sum(bool(r.converged) for r in seq) / S,
                          same_minimum=same, iterations_mean=res.iterations.float().mean().item(),
@@ -55,9 +67,13 @@ def main(quick: bool = False) -> dict:
     save("batched", out)
     print("## Batched L-BFGS: S scenes as one batch vs S sequential torch L-BFGS solves (gtol 1e-5)")
     print(table(rows, ["S", "batched_s", "batched_v0_s", "sequential_lbfgs_s", "speedup_vs_sequential",
-                       "speedup_vs_v0", "converged", "same_minimum", "evaluations", "evaluations_sequential"],
+                       "speedup_vs_v0", "converged", "same_minimum", "evaluations", "evaluations_sequential",
+                       "batched_compiled_s", "compile_s", "compiled_speedup_vs_sequential"],
                 {"batched_s": ".2f", "batched_v0_s": ".2f", "sequential_lbfgs_s": ".2f",
-                 "speedup_vs_sequential": ".2f", "speedup_vs_v0": ".2f", "converged": ".2f", "same_minimum": ".2f"}))
+                 "speedup_vs_sequential": ".2f", "speedup_vs_v0": ".2f", "converged": ".2f", "same_minimum": ".2f",
+                 "batched_compiled_s": ".2f", "compile_s": ".1f", "compiled_speedup_vs_sequential": ".2f"}))
+    print("(batched and sequential: eager, the default path; batched_compiled: tb.compile(model), the whole batch "
+          "every step, compile_s not included)")
     return out
 
 

@@ -2,7 +2,8 @@
 n = 40 (Nx in [0.1, 0.8] × 4 seeds; material, Np, L and radius from conf/,
 clamped + pinned), each solved to a gradient RMS of 1e-5. Two worker
 processes of one thread each (the machine has 2 cores), each solving its 40
-scenes as one batch with the batched L-BFGS.
+scenes as one batch with the batched L-BFGS on a compiled model
+(``tb.compile``; the compile is inside the wall time; ``--eager`` leaves it out).
 
 ``--method newton-krylov`` solves scene by scene with SciPy's trust-krylov
 and autograd Hessian-vector products instead: on the calibrated scene it is
@@ -10,7 +11,7 @@ slower than L-BFGS (about 800 products for Nx = 0.1), but on the stiffer
 MODEL.md §6 probe (C3 = 1000, L = 24) L-BFGS stalls near a gradient RMS of
 2e-2 after 4,000 iterations, where trust-krylov converges in 10-300 iterations.
 
-    python experiments/benchmarks/sweep.py [--quick] [--workers 2] [--budget 570] [--method batched]
+    python experiments/benchmarks/sweep.py [--quick] [--workers 2] [--budget 570] [--method batched] [--eager]
 """
 from __future__ import annotations
 
@@ -75,12 +76,14 @@ def newton_krylov(model: tb.Model, q0: torch.Tensor, gtol: float = GTOL, deadlin
 
 def _batch(args) -> list[dict]:
     """One worker: its scenes as one batch (per-scene Nx and seed), batched L-BFGS."""
-    scenes, deadline, method = args
+    scenes, deadline, method, compiled = args
     torch.set_num_threads(1)
     nx = torch.tensor([a for a, _ in scenes], dtype=torch.float64)
     model = thesis_model(nx=nx, every_term=False)
     q0 = model.initial_state([s for _, s in scenes])
     t0 = time.perf_counter()
+    if compiled and method == "batched":
+        tb.compile(model)  # the whole batch each step: one graph, compiled on the first evaluation
     if method == "newton-krylov":
         res = [newton_krylov(model.select(i), q0[i], deadline=deadline) for i in range(len(scenes))]
         q = torch.stack([torch.as_tensor(r["q"]) for r in res])
@@ -96,27 +99,29 @@ def _batch(args) -> list[dict]:
     with torch.no_grad():
         x = model.positions(q)
     short = 1 - (x[..., -1, 0] - x[..., 0, 0]).mean(-1) / model.lattice.length
-    return [dict(nx=a, seed=s, shortening=float(short[i]), batch_wall_s=wall, **info[i])
+    return [dict(nx=a, seed=s, shortening=float(short[i]), batch_wall_s=wall, compiled=bool(compiled), **info[i])
             for i, (a, s) in enumerate(scenes)]
 
 
-def main(quick: bool = False, workers: int = 2, budget: float = 570.0, method: str = "batched") -> dict:
+def main(quick: bool = False, workers: int = 2, budget: float = 570.0, method: str = "batched",
+         compiled: bool = True) -> dict:
     nxs = np.linspace(0.1, 0.8, 2 if quick else 20)
     seeds = range(2 if quick else 4)
     scenes = [(float(a), s) for a in nxs for s in seeds]
     t0 = time.perf_counter()
     deadline = time.time() + budget
     # Interleaved, so each worker's batch spans the whole load range.
-    parts = [(scenes[w::workers], deadline, method) for w in range(workers)]
+    parts = [(scenes[w::workers], deadline, method, compiled) for w in range(workers)]
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork")) as pool:
         rows = [r for part in pool.map(_batch, parts) for r in part]
     wall = time.perf_counter() - t0
     rows.sort(key=lambda r: (r["nx"], r["seed"]))
     conv = sum(r["converged"] for r in rows) / len(rows)
     out = dict(rows=rows, wall_s=wall, scenes=len(rows), fraction_converged=conv, workers=workers, budget_s=budget,
-               gtol=GTOL, scene=common.scene_defaults(), solver=method)
+               gtol=GTOL, scene=common.scene_defaults(), solver=method, compiled=compiled)
     save("sweep", out)
-    print(f"## Sweep: {len(rows)} scenes (5x15, n=40), {method}, {workers} workers x {len(parts[0][0])} scenes: "
+    print(f"## Sweep: {len(rows)} scenes (5x15, n=40), {method}{' compiled' if compiled else ''}, "
+          f"{workers} workers x {len(parts[0][0])} scenes: "
           f"{wall:.1f} s wall, {conv:.0%} converged to gradient RMS <= {GTOL:g}")
     print(table(rows, ["nx", "seed", "converged", "grad_rms", "energy", "shortening", "iterations"],
                 {"nx": ".3f", "grad_rms": ".2e", "energy": ".6g", "shortening": ".4f"}))
@@ -129,5 +134,6 @@ if __name__ == "__main__":
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--budget", type=float, default=570.0, help="seconds before unfinished scenes are stopped")
     ap.add_argument("--method", choices=["batched", "newton-krylov"], default="batched")
+    ap.add_argument("--eager", action="store_true", help="do not compile the model (batched method)")
     a = ap.parse_args()
-    main(a.quick, a.workers, a.budget, a.method)
+    main(a.quick, a.workers, a.budget, a.method, compiled=not a.eager)

@@ -34,6 +34,11 @@ shape ``(..., 2, F, n)`` (leading dimensions are a batch of scenes):
   (also ``geom.theta``, ``geom.phi``, (..., F, n)); MODEL.md §1;
 * ``geom.t`` (..., F, n, 3): unit tangents of the edges;
 * ``geom.x`` (..., F, n+1, 3): nodes, ``x[..., f, 0, :] = base[f]`` fixed;
+  ``geom.x_after``/``geom.x_before`` (..., F, n, 3): nodes ``k`` and ``k-1``
+  of slices ``k = 1..n``;
+* the same numbers component-first, what the built-in terms use (each of
+  x, y, z a contiguous block, so compiled loops vectorise):
+  ``geom.tc``, ``geom.xc``, ``geom.xc_before``, each (..., 3, F, n);
 * ``geom.lattice``: buffers ``base`` (F, 3), ``stiff``/``boundary`` (F,) bool,
   ``pairs`` (P, 2), ``cells`` (C, 4|3), ``face_y``/``face_z``/``tangent``,
   ``axis`` (2,), ``ij`` (F, 2), and ``n``, ``r``, ``length``, ``kind``
