@@ -96,6 +96,25 @@ def test_subbatch_evaluation_gives_the_same_solve():
     assert a.evaluations == b.evaluations
 
 
+def test_chunked_evaluation_gives_the_same_solve():
+    """Chunks of a fixed size (the compiled path; here eager), the last one
+    padded by repeating a scene, change nothing but the cost."""
+    model, q0 = small_batch()
+    a = batched_lbfgs(model, q0, gtol=1e-7, subset=True)
+    b = batched_lbfgs(model, q0, gtol=1e-7, chunk=2)  # 3 scenes: one chunk of 2, one padded
+    assert a.iterations.tolist() == b.iterations.tolist()
+    torch.testing.assert_close(a.q, b.q, rtol=0, atol=1e-9)
+    assert [float(v) for v in model.term("axial").force] == pytest.approx([0.1, 0.2, 0.3])  # restored
+
+
+def test_chunk_rejects_bad_input():
+    model, q0 = small_batch()
+    with pytest.raises(ValueError, match="chunk must be a non-negative integer"):
+        batched_lbfgs(model, q0, chunk=-1)
+    with pytest.raises(ValueError, match="chunk needs subset evaluation"):
+        batched_lbfgs(model, q0, chunk=2, subset=False)
+
+
 def test_scenes_slices_and_restores_coefficients():
     model, _ = small_batch(4)
     axial = model.term("axial")

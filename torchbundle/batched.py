@@ -11,8 +11,10 @@ Two things keep the cost per step proportional to the work left:
 * Only the scenes still searching are evaluated: a trial step (and each
   backtrack) evaluates the model on the sub-batch of pending scenes, with the
   per-scene (S,) coefficients sliced to match (:func:`scenes`). A compiled
-  model (:func:`torchbundle.compile`) is evaluated on the whole batch instead,
-  since every new sub-batch size would be a new compile.
+  model (:func:`torchbundle.compile`) is evaluated in fixed chunks of a few
+  scenes instead (the last one padded by repeating a scene), since every new
+  sub-batch size would be a new compile: one graph serves every step, and a
+  backtrack of one scene costs one chunk, not the whole batch.
 * The curvature pairs of all scenes share one ring position, so the two-loop
   recursion reads each stored pair as a view instead of gathering a copy per
   scene; a scene that stores nothing in a step gets an empty pair
@@ -85,11 +87,14 @@ def _two_loop(g, Sh, Yh, rho, ptr: int, gamma):
 
 
 def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, history_size=10, callback=None,
-                  on_nonfinite="raise", c1=1e-4, max_backtracks=40, patience=30, subset=None) -> Result:
+                  on_nonfinite="raise", c1=1e-4, max_backtracks=40, patience=30, subset=None, chunk=None) -> Result:
     """Minimise each scene of ``q0`` (S, 2, F, n) independently. See :func:`torchbundle.minimize`.
 
-    ``subset``: evaluate only the scenes still searching (default: yes, unless
-    the model is compiled). Results are the same either way, to rounding.
+    ``subset``: evaluate only the scenes still searching (default: yes, when
+    the model's terms keep their per-scene values in coefficients, as the
+    built-in ones do). ``chunk``: evaluate the scenes in batches of exactly
+    this many (default: 8, or S if fewer, for a compiled model, so that
+    one graph serves every step; none otherwise). Results are the same either way, to rounding.
     """
     from .compiling import is_compiled
 
@@ -99,20 +104,46 @@ def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, hist
     N = q0[0].numel()
     dev, dt = q0.device, q0.dtype
     if subset is None:
-        subset = not is_compiled(model) and _sliceable(model)
+        subset = _sliceable(model)
+    if chunk is None:
+        chunk = min(8, S) if is_compiled(model) and subset else 0
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 0:
+        raise ValueError(f"chunk must be a non-negative integer (0: no chunks), got {chunk!r}")
+    if chunk and not subset:
+        raise ValueError("chunk needs subset evaluation: this model has terms that are not sliceable by scene")
+    state = tuple(shape[1:])
+
+    def fg_chunks(idx, xt):
+        """Scenes ``idx`` in chunks of exactly ``chunk``, the last padded with its last scene."""
+        P = idx.shape[0]
+        pad = (-P) % chunk
+        if pad:
+            idx = torch.cat((idx, idx[-1:].expand(pad)))
+            xt = torch.cat((xt, xt[-1:].expand(pad, N)))
+        es, gs = [], []
+        for j in range(0, P + pad, chunk):
+            with scenes(model, idx[j:j + chunk], S):
+                e, g = model.energy_and_grad(xt[j:j + chunk].reshape((chunk,) + state))
+            es.append(e.reshape(chunk))
+            gs.append(g.reshape(chunk, N))
+        return torch.cat(es)[:P], torch.cat(gs)[:P]
 
     def fg_all(xf):
+        if chunk:
+            return fg_chunks(torch.arange(S, device=dev), xf)
         e, g = model.energy_and_grad(xf.reshape(shape))
         return e.reshape(S), g.reshape(S, N)
 
     def fg(idx, xt, x_rest):
         """Energy (P,) and gradient (P, N) of scenes ``idx`` at ``xt`` (P, N)."""
         P = idx.shape[0]
+        if chunk:
+            return fg_chunks(idx, xt)
         if P == S:
             return fg_all(xt)
         if subset:
             with scenes(model, idx, S):
-                e, g = model.energy_and_grad(xt.reshape((P,) + tuple(shape[1:])))
+                e, g = model.energy_and_grad(xt.reshape((P,) + state))
             return e.reshape(P), g.reshape(P, N)
         full = x_rest.clone()
         full[idx] = xt
