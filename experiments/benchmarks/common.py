@@ -7,6 +7,7 @@ import json
 import os
 import platform
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -21,7 +22,9 @@ torch.set_num_threads(1)
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
-RESULTS = HERE / "results"
+# A smoke run (any script, or run.py, with --quick) writes to results/quick/
+# (git-ignored), so it never overwrites the committed full-run numbers.
+RESULTS = HERE / "results" / ("quick" if "--quick" in sys.argv[1:] else "")
 
 # The thesis-sized scene (MODEL.md §6, second probe), overridden by the
 # calibrated defaults in conf/ where they are committed.
