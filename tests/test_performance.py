@@ -223,3 +223,24 @@ def test_compiled_batched_solve_equals_eager_batched_solve():
     b = tb.minimize(compiled, q0, method="batched", gtol=1e-6)
     assert bool(a.converged.all()) and bool(b.converged.all()), (a.message, b.message)
     torch.testing.assert_close(b.energy, a.energy, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_many_compiled_models_in_one_process():
+    """Ten compiled models alive in one process, float64 and float32, each
+    agreeing with eager. (They all compile torch.func's same wrapper function;
+    tb.compile isolates their caches, since the benchmarks' run of many models
+    once hit dynamo's shared limit of 8 entries. This test did not reproduce
+    that failure without the isolation: it checks the isolated path works.)"""
+    lat = tb.CartesianLattice(1, 1, 4, 1.0)
+    alive = []  # every model stays alive, as in a benchmark comparing them
+    for i in range(10):
+        dtype = torch.float64 if i % 2 == 0 else torch.float32
+        model = tb.compile(tb.Model(lat, [tb.Bending(1.0 + i), tb.AxialLoad(0.1)], boundary=tb.Pinned(10.0),
+                                    dtype=dtype), cpp_wrapper=False)
+        alive.append(model)
+        q = model.initial_state(i)
+        e, g = model.energy_and_grad(q)
+        e0, g0 = tb.uncompile(copy.deepcopy(model)).energy_and_grad(q)
+        torch.testing.assert_close(e, e0)
+        torch.testing.assert_close(g, g0)

@@ -93,7 +93,10 @@ def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = Tru
         cpp_wrapper = model.device.type == "cpu"
     if cpp_wrapper:
         options = dict(options, cpp_wrapper=True)
-    kw = dict(dynamic=dynamic, fullgraph=fullgraph, mode=mode)
+    # Every model's energy_and_grad compiles the same function (torch.func's
+    # wrapper), so without isolation all models would share one cache of 8
+    # entries: the ninth model (or shape, or dtype) in a process would fail.
+    kw = dict(dynamic=dynamic, fullgraph=fullgraph, mode=mode, isolate_recompiles=True)
     if options:
         kw["options"] = options
     model.__dict__["_compiled"] = _CompiledEnergy(kw)
