@@ -1,8 +1,8 @@
 """Task 5: evaluation time, solve time and peak memory against node count, up
 to about 10⁶ nodes: (a) one scene on ever larger axisymmetric lattices, (b) a
 batch of S thesis scenes (5×15, n = 40: 3,075 nodes each). Each size runs in
-its own subprocess, so that its peak resident memory (getrusage ru_maxrss) is
-its own. "Solve time" is the wall time of 10 batched L-BFGS iterations (the
+its own subprocess, so that its peak resident memory (the VmHWM of
+/proc/self/status) is its own. "Solve time" is the wall time of 10 batched L-BFGS iterations (the
 cost per iteration; the number of iterations to convergence is a property
 of the scene's conditioning, not of the implementation).
 
@@ -52,9 +52,23 @@ def child(kind: str, size: str) -> dict:
     t = time.perf_counter()
     res = tb.minimize(model, q if q.ndim == 4 else q[None], method="batched", max_iter=10, on_nonfinite="return")
     solve = time.perf_counter() - t
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # MiB (Linux reports KiB)
+    rss = peak_rss_mib()
     return dict(kind=kind, size=size, scenes=S, nodes=nodes, eval_s=min(evals), solve10_s=solve,
                 evaluations=res.evaluations, peak_rss_mib=rss)
+
+
+def peak_rss_mib() -> float:
+    """This process's peak resident memory, MiB: VmHWM, the high-water mark of
+    its own address space. (getrusage's ru_maxrss also keeps the parent's RSS
+    from before exec on Linux, so a child of a big benchmark process read 523
+    MiB for every size.)"""
+    try:
+        for line in open("/proc/self/status"):
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
 
 
 def run_child(kind, size) -> dict:
