@@ -67,7 +67,7 @@ def main(quick: bool = False) -> dict:
     compile_s = {}
     for k, m in compiled.items():  # compile once, outside the timings: every solver's shapes
         t = time.perf_counter()
-        for method in ("lbfgs", "batched"):
+        for method in ("lbfgs", "scipy", "batched"):  # scipy: the unbatched energy_and_grad graph
             tb.minimize(m, q0.to(m.dtype), method=method, max_iter=2, on_nonfinite="return")
         compile_s[k] = time.perf_counter() - t
 

@@ -40,8 +40,14 @@ def _strain_sq(v: torch.Tensor, d0: torch.Tensor) -> torch.Tensor:
     number): the same value wherever ``|v|² > 1e-284`` (float64), and a
     zero, not NaN, gradient where two nodes coincide. (``linalg.vector_norm``
     over the component dimension took 9x longer, eager.)"""
-    d = torch.sqrt((v * v).sum(-3) + torch.finfo(v.dtype).tiny)
+    d = _length(v, -3)
     return (((d - d0) / d0) ** 2).sum((-1, -2))
+
+
+def _length(v: torch.Tensor, dim: int) -> torch.Tensor:
+    """``sqrt(Σ v² + tiny)`` over ``dim``: the one formula for spring lengths
+    and their rest lengths, so the reference state has zero strain exactly."""
+    return torch.sqrt((v * v).sum(dim) + torch.finfo(v.dtype).tiny)
 
 
 class Springs(EnergyTerm):
@@ -67,8 +73,8 @@ class Springs(EnergyTerm):
         self.register_buffer("pairs_ab", lattice.pairs.t().contiguous())  # (2, P): ends a and b
         self.register_buffer("straight", straight)
         self.register_buffer("diagonal", diagonal)
-        self.register_buffer("d0_straight", torch.linalg.vector_norm(x0[straight[:, 1]] - x0[straight[:, 0]], dim=-1))
-        self.register_buffer("d0_diagonal", torch.linalg.vector_norm(x0[diagonal[:, 1]] - x0[diagonal[:, 0]], dim=-1))
+        self.register_buffer("d0_straight", _length(x0[straight[:, 1]] - x0[straight[:, 0]], -1))
+        self.register_buffer("d0_diagonal", _length(x0[diagonal[:, 1]] - x0[diagonal[:, 0]], -1))
 
     def energy(self, geom: Geometry) -> torch.Tensor:
         # Whole filaments are gathered (rows of n, per component) for both ends
