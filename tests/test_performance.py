@@ -227,15 +227,15 @@ def test_compiled_batched_solve_equals_eager_batched_solve():
 
 @pytest.mark.slow
 def test_many_compiled_models_in_one_process():
-    """Ten compiled models alive in one process, float64 and float32, each
-    agreeing with eager. (They all compile torch.func's same wrapper function;
-    tb.compile isolates their caches, since the benchmarks' run of many models
-    once hit dynamo's shared limit of 8 entries. This test did not reproduce
-    that failure without the isolation: it checks the isolated path works.)"""
-    lat = tb.CartesianLattice(1, 1, 4, 1.0)
+    """Ten compiled models of ten sizes, float64 and float32, alive in one
+    process, each agreeing with eager. They all compile torch.func's same
+    wrapper function, whose dynamo cache holds 8 graphs by default: the ninth
+    size failed (as the benchmark run did, after the eval, batched and peer
+    models) before tb.compile raised the limit."""
     alive = []  # every model stays alive, as in a benchmark comparing them
     for i in range(10):
         dtype = torch.float64 if i % 2 == 0 else torch.float32
+        lat = tb.CartesianLattice(1, 1, 3 + i, 1.0)  # a new shape each time
         model = tb.compile(tb.Model(lat, [tb.Bending(1.0 + i), tb.AxialLoad(0.1)], boundary=tb.Pinned(10.0),
                                     dtype=dtype), cpp_wrapper=False)
         alive.append(model)

@@ -18,6 +18,9 @@ import torch
 from .model import Model
 
 
+RECOMPILE_LIMIT = 64  # distinct (shape, dtype, model structure) graphs per process
+
+
 class _CompiledEnergy:
     """Holds one ``torch.compile``d energy per model object (a deepcopy, as
     ``Model.select`` makes, compiles its own on first use)."""
@@ -94,9 +97,13 @@ def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = Tru
     if cpp_wrapper:
         options = dict(options, cpp_wrapper=True)
     # Every model's energy_and_grad compiles the same function (torch.func's
-    # wrapper), so without isolation all models would share one cache of 8
-    # entries: the ninth model (or shape, or dtype) in a process would fail.
-    kw = dict(dynamic=dynamic, fullgraph=fullgraph, mode=mode, isolate_recompiles=True)
+    # wrapper), so all models share one dynamo cache: a new model of a shape
+    # and dtype seen before reuses its graph (no compile), but the default
+    # limit of 8 entries made the ninth distinct (shape, dtype) in a process
+    # fail. (isolate_recompiles=True avoids the limit but makes every new
+    # model compile again, 0.4 s from inductor's cache: a sweep's Model.select
+    # copies would each pay it.)
+    kw = dict(dynamic=dynamic, fullgraph=fullgraph, mode=mode, recompile_limit=RECOMPILE_LIMIT)
     if options:
         kw["options"] = options
     model.__dict__["_compiled"] = _CompiledEnergy(kw)

@@ -32,7 +32,7 @@ def elastica_shortening(ratio: float) -> float:
 
 
 def torchbundle_column(n: int, gtol: float = 1e-5, seed: int = 0, method: str = "scipy", B=1.0, L=1.0,
-                       c3=1e4, compiled: bool = False) -> dict:
+                       c3=1e4, compiled: bool = False, history_size: int = 10) -> dict:
     """One filament, pinned at both ends (node 0 fixed, end node held on the axis
     by the Pinned penalty), axial load 1.1·π²B/L²."""
     t0 = time.perf_counter()
@@ -40,12 +40,25 @@ def torchbundle_column(n: int, gtol: float = 1e-5, seed: int = 0, method: str = 
                      boundary=tb.Pinned(c3))
     if compiled:
         tb.compile(model)
-    res = tb.minimize(model, model.initial_state(seed), method=method, gtol=gtol)
+    res = tb.minimize(model, model.initial_state(seed), method=method, gtol=gtol, history_size=history_size)
     wall = time.perf_counter() - t0
     short = (L - float(model.positions(res.q)[0, -1, 0])) / L
     exact = elastica_shortening(RATIO)
-    return dict(solver=f"torchbundle {method}" + (" compiled" if compiled else ""), n=n, wall_s=wall, shortening=short, exact=exact,
+    name = f"torchbundle {method}" + (" compiled" if compiled else "") + (f" m={history_size}" if history_size != 10 else "")
+    return dict(solver=name, n=n, wall_s=wall, shortening=short, exact=exact, history_size=history_size,
                 rel_error=abs(short / exact - 1), converged=bool(res.converged), evaluations=res.evaluations)
+
+
+def seed_spread(n: int, history_size: int, seeds=range(10)) -> dict:
+    """The compiled solve from 10 random starts: median wall time, evaluations,
+    and how many ended within 1% (the straight column is a saddle that
+    L-BFGS can stop at; none did in the runs reported)."""
+    runs = [torchbundle_column(n, seed=s, compiled=True, history_size=history_size) for s in seeds]
+    walls = sorted(r["wall_s"] for r in runs)
+    evals = sorted(r["evaluations"] for r in runs)
+    return dict(n=n, history_size=history_size, seeds=len(runs), median_wall_s=walls[len(walls) // 2],
+                median_evaluations=evals[len(evals) // 2], min_evaluations=evals[0], max_evaluations=evals[-1],
+                within_1pct=sum(r["rel_error"] <= 0.01 for r in runs))
 
 
 def pyelastica_column(n_elements: int, tol: float = 0.01, max_steps: int = 600_000, check_every: int = 1000,
@@ -115,7 +128,7 @@ def pyelastica_column(n_elements: int, tol: float = 0.01, max_steps: int = 600_0
 
 
 def main(quick: bool = False) -> dict:
-    rows = []
+    rows, spread = [], []
     n_list = [64] if quick else [64, 128]  # n = 32 misses 1% by discretisation (1.02e-2)
     for n in n_list:
         try:
@@ -131,17 +144,27 @@ def main(quick: bool = False) -> dict:
         first = torchbundle_column(n, compiled=True)  # includes compiling (or loading it from the cache)
         ours_c = torchbundle_column(n, compiled=True)
         ours_c["first_call_wall_s"] = first["wall_s"]
-        for r in (pe, ours, ours_c):
+        # A longer L-BFGS memory: fewer evaluations on this ill-conditioned (C3 = 1e4) column
+        ours_m = torchbundle_column(n, compiled=True, history_size=20)
+        for r in (pe, ours, ours_c, ours_m):
             r["speedup_vs_pyelastica"] = pe["wall_s"] / r["wall_s"]
             rows.append(r)
-    out = dict(rows=rows, ratio=RATIO)
+        for m in (10, 20):
+            sp = seed_spread(n, m, range(3) if quick else range(10))
+            sp["median_speedup_vs_pyelastica"] = pe["wall_s"] / sp["median_wall_s"]
+            spread.append(sp)
+    out = dict(rows=rows, ratio=RATIO, seed_spread=spread)
     save("peer", out)
     print(f"## Pinned column at {RATIO}·P_cr: wall time to 1% of the elastica's end shortening")
     print(table(rows, ["solver", "n", "wall_s", "rel_error", "converged", "steps", "evaluations",
                        "speedup_vs_pyelastica", "first_call_wall_s"],
                 {"wall_s": ".3f", "rel_error": ".2e", "speedup_vs_pyelastica": ".1f", "first_call_wall_s": ".1f"}))
     print("(PyElastica: numba kernels warmed up first; torchbundle compiled: graph warmed up first, "
-          "first_call_wall_s includes compiling)")
+          "first_call_wall_s includes compiling; m: the L-BFGS memory, default 10)")
+    print("\n## torchbundle compiled from random starts (seeds 0-9)")
+    print(table(spread, ["n", "history_size", "seeds", "median_wall_s", "median_evaluations", "min_evaluations",
+                         "max_evaluations", "within_1pct", "median_speedup_vs_pyelastica"],
+                {"median_wall_s": ".3f", "median_speedup_vs_pyelastica": ".1f"}))
     return out
 
 
