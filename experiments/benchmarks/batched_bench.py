@@ -51,12 +51,21 @@ def main(quick: bool = False) -> dict:
         t = time.perf_counter()
         res_c = tb.minimize(compiled, q0, method="batched", gtol=GTOL, max_iter=5000, on_nonfinite="return")
         t_comp = time.perf_counter() - t
+        # S sequential solves on the compiled model's per-scene copies (Model.select
+        # copies reuse the graph of the same shape: no compile after the first).
+        compiled.select(0).energy_and_grad(q0[0])
+        t = time.perf_counter()
+        seq_c = [tb.minimize(compiled.select(s), q0[s], method="lbfgs", gtol=GTOL, max_iter=5000,
+                             on_nonfinite="return") for s in range(S)]
+        t_seq_c = time.perf_counter() - t
         e_seq = torch.stack([r.energy for r in seq])
         same = ((res.energy - e_seq).abs() <= 1e-6 * e_seq.abs()).float().mean().item()
         rows.append(dict(S=S, batched_s=t_batch, batched_v0_s=t_old, sequential_lbfgs_s=t_seq,
                          speedup_vs_sequential=t_seq / t_batch, speedup_vs_v0=t_old / t_batch,
                          batched_compiled_s=t_comp, compile_s=t_compile,
                          compiled_speedup_vs_sequential=t_seq / t_comp,
+                         sequential_compiled_s=t_seq_c, compiled_speedup_vs_sequential_compiled=t_seq_c / t_comp,
+                         converged_sequential_compiled=sum(bool(r.converged) for r in seq_c) / S,
                          converged_compiled=res_c.converged.float().mean().item(),
                          scenes_per_s=S / t_batch, converged=res.converged.float().mean().item(),
                          converged_sequential=sum(bool(r.converged) for r in seq) / S,
@@ -68,12 +77,14 @@ def main(quick: bool = False) -> dict:
     print("## Batched L-BFGS: S scenes as one batch vs S sequential torch L-BFGS solves (gtol 1e-5)")
     print(table(rows, ["S", "batched_s", "batched_v0_s", "sequential_lbfgs_s", "speedup_vs_sequential",
                        "speedup_vs_v0", "converged", "same_minimum", "evaluations", "evaluations_sequential",
-                       "batched_compiled_s", "compile_s", "compiled_speedup_vs_sequential"],
+                       "batched_compiled_s", "compile_s", "compiled_speedup_vs_sequential", "sequential_compiled_s",
+                       "compiled_speedup_vs_sequential_compiled"],
                 {"batched_s": ".2f", "batched_v0_s": ".2f", "sequential_lbfgs_s": ".2f",
                  "speedup_vs_sequential": ".2f", "speedup_vs_v0": ".2f", "converged": ".2f", "same_minimum": ".2f",
-                 "batched_compiled_s": ".2f", "compile_s": ".1f", "compiled_speedup_vs_sequential": ".2f"}))
-    print("(batched and sequential: eager, the default path; batched_compiled: tb.compile(model), the whole batch "
-          "every step, compile_s not included)")
+                 "batched_compiled_s": ".2f", "compile_s": ".1f", "compiled_speedup_vs_sequential": ".2f",
+                 "sequential_compiled_s": ".2f", "compiled_speedup_vs_sequential_compiled": ".2f"}))
+    print("(batched and sequential: eager, the default path; batched_compiled: tb.compile(model), chunks of 8 "
+          "scenes, compile_s not included; sequential_compiled: the compiled model's per-scene copies)")
     return out
 
 
