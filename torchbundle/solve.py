@@ -178,7 +178,8 @@ class _ArrayTracker(_Tracker):
         self.evals += 1
         converged = float(g @ g) <= self._gg_max
         if f <= self.best_e or converged:
-            self._x, self.best_e, self._g = np.array(x, dtype=np.float64), f, g
+            # copies: SciPy owns x, and g is handed to it
+            self._x, self.best_e, self._g = np.array(x, dtype=np.float64), f, np.array(g)
         if converged:
             raise _Converged
         if self.time_limit is not None and time.perf_counter() - self.t0 > self.time_limit:
