@@ -30,16 +30,18 @@ def node_components(tc: torch.Tensor, base: torch.Tensor, r: float) -> torch.Ten
 
 def tangents(q: torch.Tensor) -> torch.Tensor:
     """Unit tangents ``(cos θ cos φ, sin θ cos φ, sin φ)``, (..., F, n, 3) from q (..., 2, F, n)."""
-    theta, phi = q[..., 0, :, :], q[..., 1, :, :]
-    cphi = torch.cos(phi)
-    return torch.stack((torch.cos(theta) * cphi, torch.sin(theta) * cphi, torch.sin(phi)), dim=-1)
+    return tangent_components(q).movedim(-3, -1)
 
 
 def positions(t: torch.Tensor, base: torch.Tensor, r: float) -> torch.Tensor:
-    """Nodes ``x[f,k] = base[f] + r Σ_{s≤k} t[f,s]``, (..., F, n+1, 3)."""
-    steps = torch.cumsum(t, dim=-2) * r
-    zero = torch.zeros_like(steps[..., :1, :])
-    return torch.cat((zero, steps), dim=-2) + base[:, None, :]
+    """Nodes ``x[f,k] = base[f] + r Σ_{s≤k} t[f,s]``, (..., F, n+1, 3), from tangents (..., F, n, 3)."""
+    return _with_base(node_components(t.movedim(-1, -3), base, r).movedim(-3, -1), base)
+
+
+def _with_base(x_after: torch.Tensor, base: torch.Tensor) -> torch.Tensor:
+    """Nodes ``k = 1..n`` (..., F, n, 3) with node 0 = ``base`` (F, 3) put in front: (..., F, n+1, 3)."""
+    first = base[:, None, :].to(x_after.dtype).expand(x_after.shape[:-2] + (1, 3))
+    return torch.cat((first, x_after), dim=-2)
 
 
 def half_angle_ratio(theta1, phi1, theta2, phi2):
@@ -135,9 +137,7 @@ class Geometry:
     @property
     def x(self) -> torch.Tensor:
         if self._x is None:
-            after = self.x_after
-            base = self.lattice.base[:, None, :].to(after.dtype).expand(after.shape[:-2] + (1, 3))
-            self._x = torch.cat((base, after), dim=-2)
+            self._x = _with_base(self.x_after, self.lattice.base)
         return self._x
 
     @property

@@ -61,11 +61,7 @@ def load_response(path, loads, shortening, deflection, *, down=None, critical=No
     axes[0].legend(fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _finish(plt, fig, axes[0], path, None)
 
 
 def eigenvalues_vs_load(path, loads, eigenvalues, *, critical=None, xlabel="axial load $N_x$", title=None) -> Path:

@@ -74,13 +74,12 @@ class RadialPinchLoad(EnergyTerm):
     def bind(self, lattice) -> None:
         super().bind(lattice)
         self.register_buffer("index", torch.nonzero(lattice.boundary).flatten())
+        self.register_buffer("rho0", radial_distance(lattice.base[self.index], lattice.axis))  # (B,)
 
     def energy(self, geom: Geometry) -> torch.Tensor:
-        lat = geom.lattice
-        yz = geom.xc[..., 1:, :, :].index_select(geom.xc.ndim - 2, self.index) - lat.axis[:, None, None]
+        yz = geom.xc[..., 1:, :, :].index_select(geom.xc.ndim - 2, self.index) - geom.lattice.axis[:, None, None]
         rho = safe_norm(yz, dim=-3)  # (..., B, n), nodes k = 1..n
-        rho0 = radial_distance(lat.base[self.index], lat.axis)
-        return self.force * (rho - rho0[:, None]).sum((-1, -2))
+        return self.force * (rho - self.rho0[:, None]).sum((-1, -2))
 
 
 class RotationLoad(EnergyTerm):

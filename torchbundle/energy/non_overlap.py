@@ -115,8 +115,7 @@ class NonOverlap(EnergyTerm):
             raise ValueError("NonOverlap: the lattice has a cell with a degenerate (zero-volume) tetrahedron")
         self.register_buffer("layout", layout)
         self.register_buffer("v0", w0.abs())
-        self.register_buffer("sign0", torch.sign(w0))
-        # u = 6w * sign0 / (6 v0) in one multiply, laid out (corner, cell, slice) as corner_volumes
+        # u = 6w * sign(w0) / (6 v0) in one multiply, laid out (corner, cell, slice) as corner_volumes
         T_cell = 4 if lattice.cells.shape[1] == 4 else 3
         per_corner = (torch.sign(w0) / (6.0 * w0.abs())).reshape(lattice.cells.shape[0], lattice.n, T_cell)
         self.register_buffer("scale6", per_corner.permute(2, 0, 1).contiguous())
