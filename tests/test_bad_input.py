@@ -197,6 +197,7 @@ def test_bad_seeds(seed, err, match):
     (dict(history_size=2.5), ValueError, "history_size must be a positive integer"),
     (dict(on_nonfinite="ignore"), ValueError, "on_nonfinite must be 'raise' or 'return', got 'ignore'"),
     (dict(callback="print"), TypeError, "callback must be callable"),
+    (dict(coordinates="knots"), ValueError, r"coordinates must be one of \('edges', 'joints'\), got 'knots'"),
 ])
 def test_bad_solver_arguments(kw, err, match):
     lat = tb.CartesianLattice(1, 1, 8, 1.0)
@@ -204,6 +205,14 @@ def test_bad_solver_arguments(kw, err, match):
     for method in ("lbfgs", "scipy", "batched") if "method" not in kw else (kw.pop("method"),):
         with pytest.raises(err, match=match):
             tb.minimize(model, model.initial_state(0), method=method, **kw)
+
+
+@pytest.mark.parametrize("method", ["lbfgs", "batched"])
+def test_joint_coordinates_only_with_scipy(method):
+    model = tb.Model(tb.CartesianLattice(1, 1, 8, 1.0), [tb.Bending(1.0, 1.0)], boundary=tb.Pinned(10.0))
+    with pytest.raises(ValueError, match=f"coordinates='joints' is supported by method='scipy' only, "
+                                         f"got method='{method}'"):
+        tb.minimize(model, model.initial_state(0), method=method, coordinates="joints")
 
 
 def test_bad_solver_model():
@@ -259,6 +268,8 @@ def test_bad_override_type_or_unknown_key(override, match):
     (["solver.max_iter=0"], ValueError, "max_iter must be a positive integer"),
     (["solver.time_limit=-5"], ValueError, "time_limit must be positive seconds"),
     (["solver.history_size=0"], ValueError, "history_size must be a positive integer"),
+    (["solver.coordinates=knots"], ValueError, "coordinates must be one of"),
+    (["solver.coordinates=joints"], ValueError, r"coordinates='joints' is supported by method='scipy' only"),
 ])
 def test_bad_config_values_fail_before_solving_and_write_nothing(overrides, err, match, tmp_path):
     """Values of the right type but outside their range stop the run before

@@ -132,6 +132,48 @@ def test_scipy_bridge_with_other_methods():
     assert out.fun == pytest.approx(ref.energy.item(), rel=1e-8)
 
 
+def test_joint_coordinates_are_a_change_of_variables_with_its_adjoint_gradient():
+    from torchbundle.solve import edges_to_joints, joint_gradient, joints_to_edges
+
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(2, 3, 7))
+    np.testing.assert_allclose(joints_to_edges(edges_to_joints(q)), q, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(edges_to_joints(q)[..., 1:], q[..., 1:] - q[..., :-1], rtol=0, atol=0)
+    # dE/dz by autograd through q = cumsum(z) equals joint_gradient(dE/dq)
+    model = rod(12, 1.2 * P_EULER, tb.Pinned(1e3))
+    z = torch.as_tensor(edges_to_joints(model.initial_state(3).numpy())).requires_grad_(True)
+    model.energy(torch.cumsum(z, dim=-1)).backward()
+    _, g = model.energy_and_grad(torch.cumsum(z.detach(), dim=-1))
+    np.testing.assert_allclose(joint_gradient(g.numpy()), z.grad.numpy(), rtol=1e-12, atol=1e-12)
+
+
+def test_joint_coordinates_reach_the_same_elastica_in_fewer_evaluations():
+    """Bending is diagonal in the joint turns, so the pinned column at 1.1·P_cr
+    takes far fewer L-BFGS evaluations (benchmarks: ~130 against ~320 at
+    n = 64), to the same minimum and the same convergence test."""
+    model = rod(64, 1.1 * P_EULER, tb.Pinned(1e3))
+    q0 = model.initial_state(0)
+    edges = tb.minimize(model, q0, method="scipy", gtol=1e-7)
+    joints = tb.minimize(model, q0, method="scipy", gtol=1e-7, coordinates="joints")
+    assert bool(edges.converged) and bool(joints.converged), joints.message
+    assert joints.grad_rms.item() <= 1e-7
+    assert joints.energy.item() == pytest.approx(edges.energy.item(), rel=1e-10)
+    assert shortening(model, joints.q) == pytest.approx(shortening(model, edges.q), rel=1e-6)
+    assert shortening(model, joints.q) == pytest.approx(elastica_shortening(1.1), rel=0.01)
+    assert joints.evaluations < 0.6 * edges.evaluations, (joints.evaluations, edges.evaluations)
+
+
+def test_joint_coordinates_for_a_batch_of_loads():
+    loads = torch.tensor([0.5, 1.3], dtype=torch.float64) * P_EULER
+    model = tb.Model(tb.CartesianLattice(1, 1, 16, L), [tb.Bending(B, B), tb.AxialLoad(loads)],
+                     boundary=tb.Pinned(1e3))
+    q0 = model.initial_state([0, 1])
+    res = tb.minimize(model, q0, method="scipy", gtol=1e-7, coordinates="joints")
+    ref = tb.minimize(model, q0, method="scipy", gtol=1e-7)
+    assert res.converged.all() and res.q.shape == q0.shape
+    torch.testing.assert_close(res.energy, ref.energy, rtol=1e-10, atol=0)
+
+
 def test_limits_return_best_state_not_converged():
     model = rod(32, 1.3 * P_EULER, tb.Pinned(1e3))
     q0 = model.initial_state(0)

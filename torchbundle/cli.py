@@ -266,7 +266,8 @@ def solve_scene(cfg, model: Model | None = None, q0: torch.Tensor | None = None,
              [t.name for t in model.terms], s.method, s.gtol)
     return minimize(model, q0, method=s.method, gtol=float(s.gtol), max_iter=int(s.max_iter),
                     time_limit=None if s.time_limit is None else float(s.time_limit),
-                    history_size=int(s.get("history_size", 10)), callback=callback)
+                    history_size=int(s.get("history_size", 10)), coordinates=str(s.get("coordinates", "edges")),
+                    callback=callback)
 
 
 # -- outputs ----------------------------------------------------------------

@@ -97,6 +97,7 @@ class SolverConfig:
     max_iter: int = 10000
     time_limit: Optional[float] = None
     history_size: int = 10
+    coordinates: str = "edges"  # or "joints" (method scipy): see torchbundle.minimize
     amplitude: float = 0.05
     log_every: int = 1000
     log_seconds: float = 5.0

@@ -17,6 +17,7 @@ import torch
 from .model import Model
 
 METHODS = ("lbfgs", "scipy", "batched")
+COORDINATES = ("edges", "joints")
 
 
 @dataclass
@@ -233,9 +234,26 @@ def scipy_hessp(model: Model, shape=None) -> Callable:
     return hessp
 
 
+def edges_to_joints(q: np.ndarray) -> np.ndarray:
+    """Joint coordinates ``z`` of edge angles ``q`` (..., n): ``z_1 = q_1`` and
+    ``z_k = q_k - q_{k-1}``, the turn of the filament at each joint."""
+    return np.diff(q, axis=-1, prepend=0.0)
+
+
+def joints_to_edges(z: np.ndarray) -> np.ndarray:
+    """Edge angles from joint coordinates: ``q_k = z_1 + ... + z_k``."""
+    return np.cumsum(z, axis=-1)
+
+
+def joint_gradient(g: np.ndarray) -> np.ndarray:
+    """The gradient in joint coordinates from the gradient ``g = dE/dq``
+    (..., n): ``dE/dz_j = g_j + ... + g_n`` (the transpose of the cumulative sum)."""
+    return np.flip(np.cumsum(np.flip(g, -1), axis=-1), -1)
+
+
 def minimize(model: Model, q0, method: str = "lbfgs", gtol: float = 1e-5, max_iter: int = 10000,
              time_limit: float | None = None, history_size: int = 10, callback: Callable | None = None,
-             on_nonfinite: str = "raise") -> Result:
+             on_nonfinite: str = "raise", coordinates: str = "edges") -> Result:
     """Minimise ``model.energy`` from ``q0``.
 
     Args:
@@ -254,6 +272,19 @@ def minimize(model: Model, q0, method: str = "lbfgs", gtol: float = 1e-5, max_it
         on_nonfinite: ``"raise"`` raises :class:`NonFiniteError` (carrying the
             last finite state) when the start is non-finite or no finite
             progress is possible; ``"return"`` returns that state, not converged.
+        coordinates: the variables L-BFGS works in (``method="scipy"`` only).
+            ``"edges"`` (default): the angles ``q`` of MODEL.md §1.
+            ``"joints"``: the turn at each joint, ``z_k = q_k - q_{k-1}``
+            (:func:`edges_to_joints`). Bending is then diagonal in the
+            variables, so on bending-dominated problems (single filaments,
+            the elastica) the evaluations no longer grow with ``n``: 70-170
+            instead of 320-650 for the pinned column at n = 64-128
+            (experiments/benchmarks/README.md). On a bundle, where springs,
+            non-overlap and the clamp couple the angles, it is slower (3.5x
+            the evaluations on the 5x15 bundle), so it is not the default. A
+            stiff end penalty (``Pinned(c3)`` with large ``c3``) weakens the
+            gain. The minimum, the result and the convergence test (the RMS
+            of ``dE/dq``) are the same in both.
 
     Returns:
         :class:`Result`.
@@ -277,6 +308,10 @@ def minimize(model: Model, q0, method: str = "lbfgs", gtol: float = 1e-5, max_it
                          f"got {history_size!r}")
     if callback is not None and not callable(callback):
         raise TypeError(f"callback must be callable (it gets an IterationInfo), got {type(callback).__name__}")
+    if coordinates not in COORDINATES:
+        raise ValueError(f"coordinates must be one of {COORDINATES}, got {coordinates!r}")
+    if coordinates != "edges" and method != "scipy":
+        raise ValueError(f"coordinates={coordinates!r} is supported by method='scipy' only, got method={method!r}")
     if isinstance(q0, np.ndarray):
         q0 = torch.as_tensor(q0, dtype=model.dtype, device=model.device)
     model.check_state(q0)
@@ -292,7 +327,7 @@ def minimize(model: Model, q0, method: str = "lbfgs", gtol: float = 1e-5, max_it
               callback=callback, on_nonfinite=on_nonfinite)
     if q0.ndim == 4 or method == "batched":
         if method == "scipy":
-            return _scipy_batch(model, q0, **kw)
+            return _scipy_batch(model, q0, coordinates=coordinates, **kw)
         from .batched import batched_lbfgs
         batched = q0.ndim == 4
         try:
@@ -303,7 +338,7 @@ def minimize(model: Model, q0, method: str = "lbfgs", gtol: float = 1e-5, max_it
             raise
         return res if batched else _unbatch(res)
     if method == "scipy":
-        return _scipy(model, q0, **kw)
+        return _scipy(model, q0, coordinates=coordinates, **kw)
     return _torch_lbfgs(model, q0, **kw)
 
 
@@ -424,7 +459,7 @@ def _torch_lbfgs(model, q0, *, gtol, max_iter, time_limit, history_size, callbac
                    hit_max_iter=n_iter() >= max_iter)
 
 
-def _scipy(model, q0, *, gtol, max_iter, time_limit, history_size, callback, on_nonfinite):
+def _scipy(model, q0, *, gtol, max_iter, time_limit, history_size, callback, on_nonfinite, coordinates="edges"):
     import scipy.optimize
 
     t0 = time.perf_counter()
@@ -432,14 +467,18 @@ def _scipy(model, q0, *, gtol, max_iter, time_limit, history_size, callback, on_
     fun = scipy_objective(model, q0.shape)
     history: list = []
     big = float(np.finfo(np.float64).max) / 4
+    joints = [coordinates == "joints"]  # a list: a stop before gtol in joints finishes in edges
+    shape = tuple(q0.shape)
 
-    def tracked(x):
+    def tracked(v):
+        # v: what SciPy iterates on, the angles or (joints) the turns at the joints
+        x = joints_to_edges(v.reshape(shape)).ravel() if joints[0] else v
         f, g = fun(x)
         if not (math.isfinite(f) and np.isfinite(g).all()):
             tracker.reject()
             return _backoff_value(tracker, big), np.zeros_like(g)
-        tracker.record_array(x, f, g)
-        return f, g
+        tracker.record_array(x, f, g)  # the state and dE/dq: the convergence test is MODEL.md's in both
+        return f, (joint_gradient(g.reshape(shape)).ravel() if joints[0] else g)
 
     it = [0]
 
@@ -451,7 +490,11 @@ def _scipy(model, q0, *, gtol, max_iter, time_limit, history_size, callback, on_
                                    tracker.evals))
 
     converged, message = False, ""
-    x0 = q0.detach().cpu().numpy().astype(np.float64).ravel()
+
+    def start(x):
+        return edges_to_joints(x.reshape(shape)).ravel() if joints[0] else x
+
+    x0 = start(q0.detach().cpu().numpy().astype(np.float64).ravel())
     try:
         for restart in range(3):
             e_start = tracker.best_e
@@ -469,7 +512,11 @@ def _scipy(model, q0, *, gtol, max_iter, time_limit, history_size, callback, on_
             if (tracker.best_q is None or tracker.blocked or it[0] >= max_iter or restart == 2
                     or not tracker.best_e < e_start):
                 break
-            x0 = tracker.best_x.copy()
+            # In joint coordinates a stiff end penalty leaves SciPy's line search
+            # a floor (gradient RMS ~1e-7 at Pinned(1e3), ~1e-6 at 1e4, n = 64):
+            # the rest of the way is in the angles themselves.
+            joints[0] = False
+            x0 = start(tracker.best_x.copy())
     except KeyboardInterrupt as exc:
         _attach_partial(exc, model, tracker, q0, it[0], t0, "scipy", history)
         raise
