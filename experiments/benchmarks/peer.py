@@ -2,6 +2,14 @@
 discrete elastica) and by PyElastica (a Cosserat rod relaxed by damped
 explicit dynamics), each to 1% of the elliptic-integral end shortening.
 
+Each side starts from the straight column with a small imperfection of one
+of two kinds, and is compared with the other from the same kind: the first
+buckling mode (PyElastica: a velocity kick of that shape; torchbundle: a
+deflection of 1% of L in that shape), or random (PyElastica: random lateral
+velocities; torchbundle: ``model.initial_state(seed)``, angles uniform in
+±0.05). torchbundle is timed in its edge angles (MODEL.md) and in joint
+coordinates (``tb.minimize(..., coordinates="joints")``).
+
 PyElastica is an optional benchmark dependency:
 
     pip install -e ".[bench]"        # or: pip install pyelastica
@@ -31,38 +39,59 @@ def elastica_shortening(ratio: float) -> float:
     return 2 * (1 - ellipe(m) / ellipk(m))
 
 
-def torchbundle_column(n: int, gtol: float = 1e-5, seed: int = 0, method: str = "scipy", B=1.0, L=1.0,
-                       c3=1e4, compiled: bool = False, history_size: int = 10) -> dict:
+def first_mode_start(n: int, amplitude: float = 0.01, L: float = 1.0) -> torch.Tensor:
+    """The straight column with a first-mode imperfection, the shape of
+    PyElastica's velocity kick: lateral deflection ``w = a L sin(π s/L)``, so
+    the edge azimuths are ``θ = atan(a π cos(π s/L))`` at the edge midpoints."""
+    s = (torch.arange(n, dtype=torch.float64) + 0.5) / n
+    q = torch.zeros(2, 1, n, dtype=torch.float64)
+    q[0, 0] = torch.atan(amplitude * math.pi * torch.cos(math.pi * s))
+    return q
+
+
+def torchbundle_column(n: int, gtol: float = 1e-5, seed: int | str = 0, method: str = "scipy", B=1.0, L=1.0,
+                       c3=1e4, compiled: bool = False, history_size: int = 10, coordinates: str = "edges") -> dict:
     """One filament, pinned at both ends (node 0 fixed, end node held on the axis
-    by the Pinned penalty), axial load 1.1·π²B/L²."""
+    by the Pinned penalty), axial load 1.1·π²B/L², from a random start
+    (``seed`` an int) or from the first-mode imperfection (``seed="mode"``)."""
     t0 = time.perf_counter()
     model = tb.Model(tb.CartesianLattice(1, 1, n, L), [tb.Bending(B, B), tb.AxialLoad(RATIO * math.pi ** 2 * B / L ** 2)],
                      boundary=tb.Pinned(c3))
     if compiled:
         tb.compile(model)
-    res = tb.minimize(model, model.initial_state(seed), method=method, gtol=gtol, history_size=history_size)
+    q0 = first_mode_start(n, L=L) if seed == "mode" else model.initial_state(seed)
+    res = tb.minimize(model, q0, method=method, gtol=gtol, history_size=history_size, coordinates=coordinates)
     wall = time.perf_counter() - t0
-    short = (L - float(model.positions(res.q)[0, -1, 0])) / L
+    end = model.positions(res.q)[0, -1]
+    short = (L - float(end[0])) / L
     exact = elastica_shortening(RATIO)
-    name = f"torchbundle {method}" + (" compiled" if compiled else "") + (f" m={history_size}" if history_size != 10 else "")
-    return dict(solver=name, n=n, wall_s=wall, shortening=short, exact=exact, history_size=history_size,
-                rel_error=abs(short / exact - 1), converged=bool(res.converged), evaluations=res.evaluations)
+    name = (f"torchbundle {method}" + (" compiled" if compiled else "") + (" joints" if coordinates == "joints" else "")
+            + (f" m={history_size}" if history_size != 10 else ""))
+    return dict(solver=name, n=n, wall_s=wall, shortening=short, exact=exact, history_size=history_size, c3=c3,
+                coordinates=coordinates, start="mode" if seed == "mode" else "random",
+                rel_error=abs(short / exact - 1), end_offset=float(end[1:].norm()) / L,
+                converged=bool(res.converged), evaluations=res.evaluations)
 
 
-def seed_spread(n: int, history_size: int, seeds=range(10)) -> dict:
-    """The compiled solve from 10 random starts: median wall time, evaluations,
-    and how many ended within 1% (the straight column is a saddle that
-    L-BFGS can stop at; none did in the runs reported)."""
-    runs = [torchbundle_column(n, seed=s, compiled=True, history_size=history_size) for s in seeds]
+def seed_spread(n: int, history_size: int, seeds=range(10), coordinates: str = "edges", c3: float = 1e4,
+                compiled: bool = True) -> dict:
+    """The solve from 10 random starts: median wall time, evaluations, and
+    how many ended within 1% (the straight column is a saddle that L-BFGS can
+    stop at)."""
+    runs = [torchbundle_column(n, seed=s, compiled=compiled, history_size=history_size, coordinates=coordinates, c3=c3)
+            for s in seeds]
     walls = sorted(r["wall_s"] for r in runs)
     evals = sorted(r["evaluations"] for r in runs)
-    return dict(n=n, history_size=history_size, seeds=len(runs), median_wall_s=walls[len(walls) // 2],
-                median_evaluations=evals[len(evals) // 2], min_evaluations=evals[0], max_evaluations=evals[-1],
-                within_1pct=sum(r["rel_error"] <= 0.01 for r in runs))
+    return dict(n=n, history_size=history_size, coordinates=coordinates, c3=c3, compiled=compiled, seeds=len(runs),
+                median_wall_s=walls[len(walls) // 2], median_evaluations=evals[len(evals) // 2],
+                min_evaluations=evals[0], max_evaluations=evals[-1],
+                within_1pct=sum(r["rel_error"] <= 0.01 for r in runs),
+                max_end_offset=max(r["end_offset"] for r in runs))
 
 
 def pyelastica_column(n_elements: int, tol: float = 0.01, max_steps: int = 600_000, check_every: int = 1000,
-                      dt_factor: float = 0.4, v0: float = 0.1, damping: float = 0.3) -> dict:
+                      dt_factor: float = 0.4, v0: float = 0.1, damping: float = 0.3, kick: str = "mode",
+                      seed: int = 0) -> dict:
     """A PyElastica Cosserat rod (B = EI = 1, L = 1, slender so that its axial
     and shear strains are small), start pinned, end free to slide along x,
     end force -1.1·P_cr ê_x, relaxed by analytical linear damping. Stops once
@@ -93,9 +122,15 @@ def pyelastica_column(n_elements: int, tol: float = 0.01, max_steps: int = 600_0
     sim = Sim()
     rod = ea.CosseratRod.straight_rod(n_elements, np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), L, radius,
                                       density, youngs_modulus=E, shear_modulus=E / (2 * 1.5))
-    # A small sinusoidal imperfection starts the buckling.
+    # A small imperfection starts the buckling: a velocity kick of the first
+    # mode's shape, or random lateral velocities (y and z) of the same peak.
     s = np.linspace(0, L, n_elements + 1)
-    rod.velocity_collection[1] = v0 * np.sin(math.pi * s / L)
+    if kick == "mode":
+        rod.velocity_collection[1] = v0 * np.sin(math.pi * s / L)
+    elif kick == "random":
+        rod.velocity_collection[1:] = np.random.default_rng(seed).uniform(-v0, v0, (2, n_elements + 1))
+    else:
+        raise ValueError(f"kick must be 'mode' or 'random', got {kick!r}")
     sim.append(rod)
     sim.constrain(rod).using(PinnedColumn, constrained_position_idx=(0, -1))
     p_cr = math.pi ** 2 * B / L ** 2
@@ -127,44 +162,77 @@ def pyelastica_column(n_elements: int, tol: float = 0.01, max_steps: int = 600_0
                 us_per_step=wall / max(steps, 1) * 1e6)
 
 
+PE_KICK_SEEDS = 3  # PyElastica runs from random kicks (3-10 s each)
+C3 = 1e3  # Pinned's default; the pin's lateral reaction vanishes at the elastica, so c3 does not move it
+
+
 def main(quick: bool = False) -> dict:
-    rows, spread = [], []
+    pe_rows, rows = [], []
     n_list = [64] if quick else [64, 128]  # n = 32 misses 1% by discretisation (1.02e-2)
+    seeds = range(3) if quick else range(10)
+    try:
+        import elastica  # noqa: F401
+        have_pe = True
+    except ImportError:
+        have_pe = False
     for n in n_list:
-        try:
-            import elastica  # noqa: F401
+        # PyElastica from the first-mode kick, and from random kicks (median)
+        pe = {}
+        if have_pe:
             # numba compiles PyElastica's kernels on first use: a short run first, not timed
             pyelastica_column(n, max_steps=2000, check_every=1000)
-            pe = pyelastica_column(n, max_steps=60_000 if quick else 600_000)
-        except ImportError:
-            pe = dict(solver="PyElastica", n=n, wall_s=float("nan"), rel_error=float("nan"), converged=False,
-                      note="pyelastica not installed: pip install -e '.[bench]'")
+            max_steps = 60_000 if quick else 600_000
+            mode = pyelastica_column(n, max_steps=max_steps, kick="mode")
+            rand = [pyelastica_column(n, max_steps=max_steps, kick="random", seed=s)
+                    for s in range(1 if quick else PE_KICK_SEEDS)]
+            rand.sort(key=lambda r: r["wall_s"])
+            for start, runs in (("mode", [mode]), ("random", rand)):
+                med = runs[len(runs) // 2]
+                pe[start] = med["wall_s"]
+                pe_rows.append(dict(n=n, kick=start, runs=len(runs), wall_s=med["wall_s"], steps=med["steps"],
+                                    rel_error=med["rel_error"], converged=all(r["converged"] for r in runs),
+                                    walls=[r["wall_s"] for r in runs], us_per_step=med["us_per_step"]))
+        else:
+            pe_rows.append(dict(n=n, kick="-", wall_s=float("nan"),
+                                note="pyelastica not installed: pip install -e '.[bench]'"))
         torchbundle_column(n)  # torch's one-off start-up, not timed (as numba's above)
-        ours = torchbundle_column(n)
-        first = torchbundle_column(n, compiled=True)  # includes compiling (or loading it from the cache)
-        ours_c = torchbundle_column(n, compiled=True)
-        ours_c["first_call_wall_s"] = first["wall_s"]
-        # A longer L-BFGS memory: fewer evaluations on this ill-conditioned (C3 = 1e4) column
-        ours_m = torchbundle_column(n, compiled=True, history_size=20)
-        for r in (pe, ours, ours_c, ours_m):
-            r["speedup_vs_pyelastica"] = pe["wall_s"] / r["wall_s"]
-            rows.append(r)
-        for m in (10, 20):
-            sp = seed_spread(n, m, range(3) if quick else range(10))
-            sp["median_speedup_vs_pyelastica"] = pe["wall_s"] / sp["median_wall_s"]
-            spread.append(sp)
-    out = dict(rows=rows, ratio=RATIO, seed_spread=spread)
+        first = torchbundle_column(n, compiled=True, c3=C3)  # includes compiling (or loading it from the cache)
+        configs = [dict(compiled=False, history_size=10, coordinates="edges"),
+                   dict(compiled=True, history_size=10, coordinates="edges"),
+                   dict(compiled=True, history_size=20, coordinates="edges"),
+                   dict(compiled=False, history_size=10, coordinates="joints"),
+                   dict(compiled=True, history_size=10, coordinates="joints"),
+                   dict(compiled=True, history_size=20, coordinates="joints")]
+        for cfg in configs:
+            for start in ("random", "mode"):
+                if start == "random":
+                    row = seed_spread(n, seeds=seeds, c3=C3, **cfg)
+                else:  # one deterministic start: the median of 5 repeats
+                    runs = sorted((torchbundle_column(n, seed="mode", c3=C3, **cfg) for _ in range(5)),
+                                  key=lambda r: r["wall_s"])
+                    r = runs[2]
+                    row = dict(n=n, seeds=1, median_wall_s=r["wall_s"], median_evaluations=r["evaluations"],
+                               min_evaluations=r["evaluations"], max_evaluations=r["evaluations"],
+                               within_1pct=int(r["rel_error"] <= 0.01), max_end_offset=r["end_offset"], c3=C3, **cfg)
+                row["start"] = start
+                row["speedup_vs_pyelastica"] = pe.get(start, float("nan")) / row["median_wall_s"]
+                if cfg["compiled"] and cfg["history_size"] == 10 and cfg["coordinates"] == "edges" and start == "random":
+                    row["first_call_wall_s"] = first["wall_s"]
+                rows.append(row)
+    out = dict(ratio=RATIO, c3=C3, pyelastica=pe_rows, rows=rows)
     save("peer", out)
     print(f"## Pinned column at {RATIO}·P_cr: wall time to 1% of the elastica's end shortening")
-    print(table(rows, ["solver", "n", "wall_s", "rel_error", "converged", "steps", "evaluations",
-                       "speedup_vs_pyelastica", "first_call_wall_s"],
-                {"wall_s": ".3f", "rel_error": ".2e", "speedup_vs_pyelastica": ".1f", "first_call_wall_s": ".1f"}))
-    print("(PyElastica: numba kernels warmed up first; torchbundle compiled: graph warmed up first, "
-          "first_call_wall_s includes compiling; m: the L-BFGS memory, default 10)")
-    print("\n## torchbundle compiled from random starts (seeds 0-9)")
-    print(table(spread, ["n", "history_size", "seeds", "median_wall_s", "median_evaluations", "min_evaluations",
-                         "max_evaluations", "within_1pct", "median_speedup_vs_pyelastica"],
-                {"median_wall_s": ".3f", "median_speedup_vs_pyelastica": ".1f"}))
+    print("PyElastica (numba kernels warmed up first; random kicks: the median run):")
+    print(table(pe_rows, ["n", "kick", "runs", "wall_s", "steps", "rel_error", "converged", "us_per_step"],
+                {"wall_s": ".2f", "rel_error": ".2e", "us_per_step": ".0f"}))
+    print(f"\ntorchbundle, SciPy L-BFGS-B to gtol 1e-5, Pinned({C3:g}); random: median of {len(seeds)} seeds, "
+          f"mode: median of 5 repeats; speed-up against PyElastica from the same kind of start "
+          f"(first_call_wall_s includes compiling):")
+    print(table(rows, ["n", "start", "coordinates", "compiled", "history_size", "median_wall_s", "median_evaluations",
+                       "min_evaluations", "max_evaluations", "within_1pct", "max_end_offset", "speedup_vs_pyelastica",
+                       "first_call_wall_s"],
+                {"median_wall_s": ".4f", "speedup_vs_pyelastica": ".0f", "max_end_offset": ".1e",
+                 "first_call_wall_s": ".1f"}))
     return out
 
 
