@@ -277,13 +277,14 @@ def minimize(model: Model, q0, method: str = "lbfgs", gtol: float = 1e-5, max_it
             ``"joints"``: the turn at each joint, ``z_k = q_k - q_{k-1}``
             (:func:`edges_to_joints`). Bending is then diagonal in the
             variables, so on bending-dominated problems (single filaments,
-            the elastica) the evaluations no longer grow with ``n``: 70-170
-            instead of 320-650 for the pinned column at n = 64-128
-            (experiments/benchmarks/README.md). On a bundle, where springs,
-            non-overlap and the clamp couple the angles, it is slower (3.5x
-            the evaluations on the 5x15 bundle), so it is not the default. A
-            stiff end penalty (``Pinned(c3)`` with large ``c3``) weakens the
-            gain. The minimum, the result and the convergence test (the RMS
+            the elastica) the evaluations no longer grow with ``n``: for the
+            pinned column at 1.1 P_cr, 131 and 171 against 317 and 601 at
+            n = 64 and 128 (median of ten random starts), no gain at n <= 32
+            (experiments/benchmarks/README.md, sections 4 and 6). On a bundle,
+            where springs, non-overlap and the clamp couple the angles, it is
+            slower (3.5x the evaluations on the 5x15 bundle), so it is not the
+            default. A stiff end penalty (``Pinned(c3)`` with large ``c3``)
+            weakens the gain. The minimum, the result and the convergence test (the RMS
             of ``dE/dq``) are the same in both.
 
     Returns:

@@ -24,7 +24,7 @@ import torch
 
 import torchbundle as tb
 from common import save, save_figure, table
-from peer import elastica_shortening, torchbundle_column
+from peer import C3, elastica_shortening, torchbundle_column
 from sweep import newton_krylov
 
 
@@ -113,9 +113,12 @@ def main(quick: bool = False) -> dict:
     ns = (8, 16, 32) if quick else (8, 16, 32, 64, 128)
     elastica = []
     for n in ns:
-        r = torchbundle_column(n, gtol=1e-7, method="scipy")
+        r = torchbundle_column(n, gtol=1e-7, method="scipy", c3=C3)
+        j = torchbundle_column(n, gtol=1e-7, method="scipy", c3=C3, coordinates="joints")
         elastica.append(dict(n=n, shortening=r["shortening"], exact=r["exact"], rel_error=r["rel_error"],
-                             wall_s=r["wall_s"], evaluations=r["evaluations"], converged=r["converged"]))
+                             wall_s=r["wall_s"], evaluations=r["evaluations"], converged=r["converged"],
+                             joints_wall_s=j["wall_s"], joints_evaluations=j["evaluations"],
+                             joints_converged=j["converged"], joints_rel_error=j["rel_error"]))
     errs = [e["rel_error"] for e in elastica]
     order = -float(np.polyfit(np.log(ns), np.log(errs), 1)[0]) if len(ns) > 1 else float("nan")
     out = dict(reference=reference, rows=rows, compile_s=compile_s, elastica=elastica, elastica_order=order,
@@ -128,9 +131,12 @@ def main(quick: bool = False) -> dict:
                        "converged", "pareto"],
                 {"gtol": ".0e", "wall_s": ".2f", "energy_error": ".1e", "position_error": ".1e"}))
     print(f"(compile time, excluded above: {', '.join(f'{k} {v:.1f} s' for k, v in compile_s.items())})")
-    print("\n## Elastica at 1.1 P_cr: discretisation error against n (SciPy L-BFGS-B, gtol 1e-7)")
-    print(table(elastica, ["n", "shortening", "exact", "rel_error", "wall_s", "evaluations"],
-                {"shortening": ".6f", "exact": ".6f", "rel_error": ".2e", "wall_s": ".2f"}))
+    print(f"\n## Elastica at 1.1 P_cr: discretisation error against n (SciPy L-BFGS-B, gtol 1e-7, eager, "
+          f"Pinned({C3:g}); in the edge angles and in joint coordinates)")
+    print(table(elastica, ["n", "shortening", "exact", "rel_error", "wall_s", "evaluations", "converged",
+                           "joints_wall_s", "joints_evaluations", "joints_converged", "joints_rel_error"],
+                {"shortening": ".6f", "exact": ".6f", "rel_error": ".2e", "wall_s": ".2f", "joints_wall_s": ".2f",
+                 "joints_rel_error": ".2e"}))
     print(f"observed order: error ~ n^-{order:.2f}")
     return out
 
