@@ -150,7 +150,9 @@ def test_joint_coordinates_are_a_change_of_variables_with_its_adjoint_gradient()
 def test_joint_coordinates_reach_the_same_elastica_in_fewer_evaluations():
     """Bending is diagonal in the joint turns, so the pinned column at 1.1·P_cr
     takes far fewer L-BFGS evaluations (benchmarks: ~130 against ~320 at
-    n = 64), to the same minimum and the same convergence test."""
+    n = 64), to the same minimum and the same convergence test. At gtol 1e-7
+    SciPy's line search stops first in joint coordinates (seed 0), so this
+    also checks that such a stop finishes in the edge angles."""
     model = rod(64, 1.1 * P_EULER, tb.Pinned(1e3))
     q0 = model.initial_state(0)
     edges = tb.minimize(model, q0, method="scipy", gtol=1e-7)
