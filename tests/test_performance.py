@@ -96,15 +96,42 @@ def test_subbatch_evaluation_gives_the_same_solve():
     assert a.evaluations == b.evaluations
 
 
-def test_chunked_evaluation_gives_the_same_solve():
-    """Chunks of a fixed size (the compiled path; here eager), the last one
-    padded by repeating a scene, change nothing but the cost."""
-    model, q0 = small_batch()
+@pytest.mark.parametrize("S, chunk", [(3, 2), (6, 6)])
+def test_chunked_evaluation_gives_the_same_solve(S, chunk, monkeypatch):
+    """Chunks of a fixed size (the compiled path; here eager), with the scenes
+    left over evaluated one by one (3 scenes in chunks of 2: 2 + 1) or as a
+    padded chunk (5 of 6 pending in chunks of 6: 5 + a repeat), change
+    nothing but the cost."""
+    import torchbundle.batched as batched
+
+    model, q0 = small_batch(S)
     a = batched_lbfgs(model, q0, gtol=1e-7, subset=True)
-    b = batched_lbfgs(model, q0, gtol=1e-7, chunk=2)  # 3 scenes: one chunk of 2, one padded
+    sizes = []
+    plan = batched.chunk_plan
+    monkeypatch.setattr(batched, "chunk_plan", lambda P, c: sizes.append(P) or plan(P, c))
+    b = batched_lbfgs(model, q0, gtol=1e-7, chunk=chunk)
+    # both ways of evaluating what is left over were used
+    assert any(P % chunk and 4 * (P % chunk) > 3 * chunk for P in sizes) == (chunk == 6)
+    assert any(P % chunk and 4 * (P % chunk) <= 3 * chunk for P in sizes)
     assert a.iterations.tolist() == b.iterations.tolist()
     torch.testing.assert_close(a.q, b.q, rtol=0, atol=1e-9)
-    assert [float(v) for v in model.term("axial").force] == pytest.approx([0.1, 0.2, 0.3])  # restored
+    loads = torch.linspace(0.1, 0.3, S, dtype=torch.float64).tolist()
+    assert [float(v) for v in model.term("axial").force] == pytest.approx(loads)  # restored
+
+
+def test_chunk_plan_pads_only_a_nearly_full_last_chunk():
+    from torchbundle.batched import chunk_plan
+
+    assert chunk_plan(16, 8) == [(0, 8), (8, 8)]
+    assert chunk_plan(1, 8) == [(0, 1)]  # the last running scene pays for one, not eight
+    assert chunk_plan(14, 8) == [(0, 8)] + [(j, 1) for j in range(8, 14)]
+    assert chunk_plan(15, 8) == [(0, 8), (8, 8)]  # 7 left: one chunk padded by a repeat
+    assert chunk_plan(3, 2) == [(0, 2), (2, 1)]
+    assert chunk_plan(3, 4) == [(0, 1), (1, 1), (2, 1)]
+    for P in range(1, 30):
+        plan = chunk_plan(P, 8)
+        covered = [i for j, size in plan for i in range(j, j + size)]
+        assert covered[:P] == list(range(P)) and all(size in (1, 8) for _, size in plan)
 
 
 def test_chunk_rejects_bad_input():

@@ -12,9 +12,10 @@ Two things keep the cost per step proportional to the work left:
   backtrack) evaluates the model on the sub-batch of pending scenes, with the
   per-scene (S,) coefficients sliced to match (:func:`scenes`). A compiled
   model (:func:`torchbundle.compile`) is evaluated in fixed chunks of a few
-  scenes instead (the last one padded by repeating a scene), since every new
-  sub-batch size would be a new compile: one graph serves every step, and a
-  backtrack of one scene costs one chunk, not the whole batch.
+  scenes instead, and the scenes left over one at a time
+  (:func:`chunk_plan`), since every new sub-batch size would be a new
+  compile: two graphs serve every step, and a backtrack of one scene costs
+  one scene, not the whole batch.
 * The curvature pairs of all scenes share one ring position, so the two-loop
   recursion reads each stored pair as a view instead of gathering a copy per
   scene; a scene that stores nothing in a step gets an empty pair
@@ -66,6 +67,26 @@ def _sliceable(model) -> bool:
     return all(type(t) in builtin for t in model.terms)
 
 
+def chunk_plan(P: int, chunk: int) -> list[tuple[int, int]]:
+    """How :func:`batched_lbfgs` evaluates ``P`` pending scenes on a compiled
+    model: ``(start, size)`` blocks of ``chunk`` scenes, then the ``r = P mod
+    chunk`` left over one by one, or as one more chunk padded by repeating its
+    last scene (``size = chunk``, reaching past ``P``) when ``r > 3 chunk / 4``.
+
+    A compiled evaluation costs about the same per scene at any batch size
+    (the 5x15 bundle, n = 40: 0.67 ms for one scene, 5.0 ms for eight), so a
+    padded chunk wastes its padding: with chunks of 8 a sweep's last running
+    scene paid for eight. Two graphs serve every step (``chunk`` and 1)."""
+    full = P - P % chunk
+    plan = [(j, chunk) for j in range(0, full, chunk)]
+    r = P - full
+    if 4 * r > 3 * chunk:
+        plan.append((full, chunk))
+    else:
+        plan.extend((j, 1) for j in range(full, P))
+    return plan
+
+
 def _two_loop(g, Sh, Yh, rho, ptr: int, gamma):
     """L-BFGS direction ``-H g`` per scene, (S, N), from ring buffers Sh, Yh
     (m, S, N) and rho (m, S) whose newest pair is at slot ``ptr - 1``; empty
@@ -93,8 +114,9 @@ def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, hist
     ``subset``: evaluate only the scenes still searching (default: yes, when
     the model's terms keep their per-scene values in coefficients, as the
     built-in ones do). ``chunk``: evaluate the scenes in batches of exactly
-    this many (default: 8, or S if fewer, for a compiled model, so that
-    one graph serves every step; none otherwise). Results are the same either way, to rounding.
+    this many, and those left over one at a time (:func:`chunk_plan`;
+    default: 8, or S if fewer, for a compiled model, so that two graphs
+    serve every step; none otherwise). Results are the same either way, to rounding.
     """
     from .compiling import is_compiled
 
@@ -114,18 +136,19 @@ def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, hist
     state = tuple(shape[1:])
 
     def fg_chunks(idx, xt):
-        """Scenes ``idx`` in chunks of exactly ``chunk``, the last padded with its last scene."""
+        """Scenes ``idx`` in blocks of exactly ``chunk`` or 1 (:func:`chunk_plan`)."""
         P = idx.shape[0]
-        pad = (-P) % chunk
+        plan = chunk_plan(P, chunk)
+        pad = max(j + size for j, size in plan) - P
         if pad:
             idx = torch.cat((idx, idx[-1:].expand(pad)))
             xt = torch.cat((xt, xt[-1:].expand(pad, N)))
         es, gs = [], []
-        for j in range(0, P + pad, chunk):
-            with scenes(model, idx[j:j + chunk], S):
-                e, g = model.energy_and_grad(xt[j:j + chunk].reshape((chunk,) + state))
-            es.append(e.reshape(chunk))
-            gs.append(g.reshape(chunk, N))
+        for j, size in plan:
+            with scenes(model, idx[j:j + size], S):
+                e, g = model.energy_and_grad(xt[j:j + size].reshape((size,) + state))
+            es.append(e.reshape(size))
+            gs.append(g.reshape(size, N))
         return torch.cat(es)[:P], torch.cat(gs)[:P]
 
     def fg_all(xf):
