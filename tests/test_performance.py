@@ -234,6 +234,92 @@ def test_compiled_energies_and_gradients_equal_eager(kind):
     assert np.isfinite(hv).all()
 
 
+def test_compiled_graph_follows_coefficients_settings_and_terms():
+    """tb.compile's traced graph takes the model's buffers as inputs at every
+    call: a coefficient changed in place or replaced needs no retrace and is
+    seen; a non-tensor setting changed, or a term replaced, retraces; a copy
+    (Model.select) reuses the graphs."""
+    lat = tb.AxisymmetricLattice(2, 4, 6, 6.0)
+    eager = tb.Model(lat, [tb.Bending(1.0, 10.0), tb.NonOverlap(1e-3, 1.0), tb.AxialLoad(0.3)],
+                     boundary=tb.Pinned(100.0))
+    compiled = tb.compile(copy.deepcopy(eager), cpp_wrapper=False)
+    q = random_state(eager.state_shape, 0) * 8
+
+    def agree():
+        e0, g0 = eager.energy_and_grad(q)
+        e1, g1 = compiled.energy_and_grad(q)
+        assert abs(float(e1 - e0)) <= 1e-12 * abs(float(e0))
+        assert float((g1 - g0).abs().max()) <= 1e-12 * float(g0.abs().max())
+        return float(e0)
+
+    agree()
+    graphs = compiled._compiled.graphs
+    assert len(graphs) == 1
+    for m in (eager, compiled):
+        m.term("axial").force.fill_(0.7)
+    agree()
+    for m in (eager, compiled):
+        m.term("axial").force = torch.tensor(0.2, dtype=torch.float64)
+    e_signed = agree()
+    assert len(graphs) == 1
+    for m in (eager, compiled):
+        m.term("non_overlap").signed = False
+    assert agree() != e_signed  # some tetrahedra are inverted at this amplitude
+    assert len(graphs) == 2
+    for m in (eager, compiled):
+        m.terms[0] = tb.Bending(2.0, 5.0).to(torch.float64)
+    agree()
+    assert len(graphs) == 3
+    twin = copy.deepcopy(compiled)
+    twin.term("axial").force.fill_(0.4)
+    eager.term("axial").force.fill_(0.4)
+    e0, _ = eager.energy_and_grad(q)
+    e2, _ = twin.energy_and_grad(q)
+    assert float(e2) == pytest.approx(float(e0), rel=1e-12)
+    assert twin._compiled.graphs is graphs and len(graphs) == 4  # its own terms, by identity
+
+
+def test_compile_names_a_term_that_branches_on_values():
+    class Branchy(tb.EnergyTerm):
+        name = "branchy"
+
+        def energy(self, geom):
+            y = geom.xc[..., 1, :, :]
+            return (y ** 2).sum((-1, -2)) if bool(y.sum() > 0) else y.sum((-1, -2))
+
+    model = tb.compile(tb.Model(tb.CartesianLattice(1, 1, 6, 1.0), [tb.Bending(), Branchy()]), cpp_wrapper=False)
+    with pytest.raises(RuntimeError, match=r"tb.compile could not trace this model's energy \(Bending, Branchy\) "
+                                           r"as one graph: a term probably branches on a tensor's value"):
+        model.energy_and_grad(model.initial_state(0))
+    # what the message suggests: dynamo compiles it in pieces
+    eager = tb.Model(tb.CartesianLattice(1, 1, 6, 1.0), [tb.Bending(), Branchy()])
+    pieces = tb.compile(copy.deepcopy(eager), fullgraph=False, cpp_wrapper=False)
+    q = eager.initial_state(0)
+    torch.testing.assert_close(pieces.energy_and_grad(q), eager.energy_and_grad(q), rtol=1e-12, atol=1e-14)
+
+
+def test_compile_serves_a_term_with_a_plain_tensor_attribute_through_dynamo():
+    """A term holding a tensor that is not a registered buffer cannot be a
+    graph input; that graph is left to torch.compile, which gives the same
+    values."""
+    class Tilted(tb.EnergyTerm):
+        name = "tilted"
+
+        def __init__(self):
+            super().__init__()
+            self.__dict__["direction"] = torch.tensor([0.0, 0.6, 0.8], dtype=torch.float64)  # not a buffer
+
+        def energy(self, geom):
+            return (geom.xc[..., :, :, -1] * self.direction[:, None]).sum((-1, -2))
+
+    eager = tb.Model(tb.CartesianLattice(1, 2, 6, 1.0), [tb.Bending(), Tilted()])
+    compiled = tb.compile(copy.deepcopy(eager), cpp_wrapper=False)
+    q = eager.initial_state(1)
+    torch.testing.assert_close(compiled.energy_and_grad(q), eager.energy_and_grad(q), rtol=1e-12, atol=1e-14)
+    from torchbundle.compiling import _DYNAMO
+    assert list(compiled._compiled.graphs.values()) == [_DYNAMO]
+
+
 @pytest.mark.slow
 def test_compiled_batched_solve_equals_eager_batched_solve():
     """A compiled model with per-scene (S,) coefficients, as the sweep uses it:

@@ -10,6 +10,17 @@ Compiling costs tens of seconds the first time for each shape (state shape,
 batch size, dtype, device); inductor caches the result on disk
 (``TORCHINDUCTOR_CACHE_DIR``, by default under /tmp), so a later process with
 the same shapes starts in a few seconds.
+
+The energy and gradient (what every solver but torch's L-BFGS calls) are
+traced once per shape by ``make_fx`` and compiled by inductor directly, with
+the model's buffers as graph inputs read at every call, not through dynamo:
+dynamo's guards and frame evaluation were a quarter of a compiled evaluation
+of the thesis-sized bundle. What dynamo's guards did is kept by the graph's
+key (:class:`_GraphKey`): the state's shape, dtype and device, the terms (a
+term replaced, or a non-tensor setting such as ``NonOverlap.signed``
+changed, retraces) and every buffer's shape. A tensor a term holds outside
+its registered buffers cannot be an input; such a model goes through
+``torch.compile`` as before.
 """
 from __future__ import annotations
 
@@ -21,16 +32,42 @@ from .model import Model
 RECOMPILE_LIMIT = 64  # distinct (shape, dtype, model structure) graphs per process
 
 
-class _CompiledEnergy:
-    """Holds one ``torch.compile``d energy per model object (a deepcopy, as
-    ``Model.select`` makes, compiles its own on first use)."""
+class _GraphKey(tuple):
+    """What a traced energy-and-gradient graph is specialised to: the state's
+    shape, dtype and device, the model's terms (by identity, and the version
+    of their non-tensor settings, which :class:`EnergyTerm` counts on every
+    assignment) and the shape of every buffer (per-scene coefficients change
+    shape when a batch is sliced)."""
 
-    def __init__(self, options: dict):
+
+_DYNAMO = object()  # a graph key whose energy make_fx could not trace: torch.compile serves it
+
+
+class _CompiledEnergy:
+    """The compiled energy of one model.
+
+    ``energy_and_grad`` (every solver but torch's L-BFGS) runs a graph traced
+    once per :class:`_GraphKey` by ``make_fx`` (``torch.func.grad_and_value``
+    of the eager energy, with the model's buffers as inputs) and compiled by
+    inductor: no dynamo at call time, so no guards and no frame evaluation,
+    which were ~25% of a compiled evaluation of the 5x15x40 bundle
+    (603 us against 814 us in one process). The buffers are read from the
+    model at every call, so coefficients may change value or batch size
+    freely; graphs are shared with the model's copies (``Model.select``).
+    ``__call__`` (the energy alone, differentiated by autograd afterwards:
+    torch's L-BFGS) stays a ``torch.compile`` with dynamo's guards.
+    """
+
+    def __init__(self, options: dict, direct: bool = True, graphs: dict | None = None):
         self.options = options
+        self.direct = direct
+        self.graphs = {} if graphs is None else graphs  # _GraphKey -> compiled callable, shared with copies
         self.owner = None
         self.fn = None
         self.gv_owner = None
         self.gv = None
+        self.leaves_owner = None
+        self.leaves = None
 
     def __call__(self, model: Model, q: torch.Tensor) -> torch.Tensor:
         if self.owner != id(model) or self.fn is None:
@@ -43,10 +80,68 @@ class _CompiledEnergy:
         return self.fn(q)
 
     def energy_and_grad(self, model: Model, q: torch.Tensor):
-        """Energy (...) and gradient (..., 2, F, n) from one compiled graph:
-        ``torch.func.grad_and_value`` traced by dynamo, so forward and backward
-        are fused together and skip the autograd engine (about 1.3x faster than
-        the compiled forward plus autograd's backward)."""
+        """Energy (...) and gradient (..., 2, F, n), forward and backward fused
+        in one compiled graph (``torch.func.grad_and_value``; about 1.3x faster
+        than the compiled forward plus autograd's backward)."""
+        if not self.direct:
+            return self._dynamo_energy_and_grad(model, q)
+        terms = tuple((id(t), t.__dict__.get("settings_version", 0)) for t in model.terms)
+        owner = (id(model), terms)
+        if self.leaves_owner != owner:  # a new model (a copy) or new terms: find the buffers again
+            self.leaves = [(mod, name) for mod in model.modules() for name, b in mod._buffers.items()
+                           if b is not None]
+            self.leaves_owner = owner
+        bufs = [mod._buffers[name] for mod, name in self.leaves]
+        key = _GraphKey((q.shape, q.dtype, q.device, terms, tuple(b.shape for b in bufs)))
+        fn = self.graphs.get(key)
+        if fn is None:
+            fn = self.graphs[key] = self._trace(model, q, bufs) or _DYNAMO
+        if fn is _DYNAMO:
+            return self._dynamo_energy_and_grad(model, q)
+        g, e = fn(q, *bufs)
+        return e, g
+
+    def _trace(self, model: Model, q: torch.Tensor, bufs: list):
+        from torch._inductor import compile as inductor_compile
+        from torch.fx.experimental.proxy_tensor import make_fx
+        from torch.fx.experimental.symbolic_shapes import GuardOnDataDependentSymNode
+
+        leaves = list(self.leaves)
+
+        def energy_sum(qq, *bb):
+            saved = [mod._buffers[name] for mod, name in leaves]
+            for (mod, name), b in zip(leaves, bb):
+                mod._buffers[name] = b
+            try:
+                e = model._energy_eager(qq)
+            finally:
+                for (mod, name), b in zip(leaves, saved):
+                    mod._buffers[name] = b
+            return e.sum(), e
+
+        grad_and_value = torch.func.grad_and_value(energy_sum, has_aux=True)
+
+        def grad_and_energy(qq, *bb):
+            g, (_, e) = grad_and_value(qq, *bb)
+            return g, e
+
+        # fake tensors: the graph holds no data, and a branch on a value
+        # (which dynamo's fullgraph would refuse too) fails here instead of
+        # being baked in
+        try:
+            gm = make_fx(grad_and_energy, tracing_mode="fake")(q, *bufs)
+        except Exception as exc:  # noqa: BLE001  anything else: dynamo's tracer, which handles more
+            if not isinstance(exc, GuardOnDataDependentSymNode):
+                return None
+            names = ", ".join(type(t).__name__ for t in model.terms)
+            raise RuntimeError(
+                f"tb.compile could not trace this model's energy ({names}) as one graph: a term probably "
+                f"branches on a tensor's value (if bool(x > 0): ...), which a compiled graph cannot hold. Use "
+                f"torch.where in the term, or tb.compile(model, fullgraph=False) to compile it in pieces "
+                f"through dynamo. ({type(exc).__name__}: {str(exc).splitlines()[0]})") from exc
+        return inductor_compile(gm, [q] + bufs, options=dict(self.options.get("options") or {}))
+
+    def _dynamo_energy_and_grad(self, model: Model, q: torch.Tensor):
         if self.gv_owner != id(model) or self.gv is None:
             def total(qq):
                 e = model._energy_eager(qq)
@@ -58,7 +153,8 @@ class _CompiledEnergy:
         return e, g
 
     def __deepcopy__(self, memo):
-        return _CompiledEnergy(dict(self.options))
+        # the copy reads its own buffers at each call, so the traced graphs serve it too
+        return _CompiledEnergy(dict(self.options), self.direct, self.graphs)
 
 
 def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = True, mode: str | None = None,
@@ -79,6 +175,10 @@ def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = Tru
             thesis-sized bundle (some 70 buffers are allocated per call), at
             the cost of about 10 s more on the first, cold compile.
         **options: inductor options passed as ``torch.compile(options=...)``.
+
+    Raises ``torch._dynamo.config.recompile_limit`` to at least
+    ``RECOMPILE_LIMIT`` (64) for the process: every compiled model shares one
+    dynamo cache entry list (see the code).
 
     ``Model.energies`` (the per-term split, for reports) stays eager, and so
     do Hessian-vector products (:func:`~torchbundle.scipy_hessp`), since
@@ -102,11 +202,19 @@ def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = Tru
     # limit of 8 entries made the ninth distinct (shape, dtype) in a process
     # fail. (isolate_recompiles=True avoids the limit but makes every new
     # model compile again, 0.4 s from inductor's cache: a sweep's Model.select
-    # copies would each pay it.)
-    kw = dict(dynamic=dynamic, fullgraph=fullgraph, mode=mode, recompile_limit=RECOMPILE_LIMIT)
+    # copies would each pay it.) The limit is raised in dynamo's global config,
+    # never lowered: torch.compile's recompile_limit= argument patches the
+    # config around every call, 24 us of a 700 us evaluation of the 5x15x40
+    # bundle.
+    if torch._dynamo.config.recompile_limit < RECOMPILE_LIMIT:
+        torch._dynamo.config.recompile_limit = RECOMPILE_LIMIT
+    kw = dict(dynamic=dynamic, fullgraph=fullgraph, mode=mode)
     if options:
         kw["options"] = options
-    model.__dict__["_compiled"] = _CompiledEnergy(kw)
+    # The traced path specialises on shapes and traces the whole energy: it
+    # serves the default settings; other dynamic/fullgraph/mode go through dynamo.
+    direct = dynamic is False and fullgraph and mode is None
+    model.__dict__["_compiled"] = _CompiledEnergy(kw, direct=direct)
     return model
 
 

@@ -125,6 +125,13 @@ class EnergyTerm(nn.Module):
         super().__init__()
         self._coefficients: list[str] = []
 
+    def __setattr__(self, name: str, value) -> None:
+        super().__setattr__(name, value)
+        if name != "training" and not isinstance(value, (torch.Tensor, nn.Module)):
+            # A setting that is not a tensor (NonOverlap.signed, a radius) is
+            # part of a compiled graph: tb.compile retraces when this changes.
+            self.__dict__["settings_version"] = self.__dict__.get("settings_version", 0) + 1
+
     def coefficient(self, attr: str, value, *, nonnegative: bool, label: str | None = None) -> None:
         """Register a validated coefficient buffer ``self.<attr>``.
 
