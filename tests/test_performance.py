@@ -238,45 +238,50 @@ def test_compiled_graph_follows_coefficients_settings_and_terms():
     """tb.compile's traced graph takes the model's buffers as inputs at every
     call: a coefficient changed in place or replaced needs no retrace and is
     seen; a non-tensor setting changed, or a term replaced, retraces; a copy
-    (Model.select) reuses the graphs."""
+    (Model.select) and a new model of the same structure reuse the graphs."""
     lat = tb.AxisymmetricLattice(2, 4, 6, 6.0)
-    eager = tb.Model(lat, [tb.Bending(1.0, 10.0), tb.NonOverlap(1e-3, 1.0), tb.AxialLoad(0.3)],
-                     boundary=tb.Pinned(100.0))
-    compiled = tb.compile(copy.deepcopy(eager), cpp_wrapper=False)
-    q = random_state(eager.state_shape, 0) * 8
 
-    def agree():
-        e0, g0 = eager.energy_and_grad(q)
-        e1, g1 = compiled.energy_and_grad(q)
+    def build():
+        return tb.Model(lat, [tb.Bending(1.0, 10.0), tb.NonOverlap(1e-3, 1.0), tb.AxialLoad(0.3)],
+                        boundary=tb.Pinned(100.0))
+
+    eager = build()
+    compiled = tb.compile(build(), cpp_wrapper=False)
+    q = random_state(eager.state_shape, 0) * 8
+    graphs = compiled._compiled.graphs
+    start = len(graphs)
+
+    def agree(model=compiled, reference=eager):
+        e0, g0 = reference.energy_and_grad(q)
+        e1, g1 = model.energy_and_grad(q)
         assert abs(float(e1 - e0)) <= 1e-12 * abs(float(e0))
         assert float((g1 - g0).abs().max()) <= 1e-12 * float(g0.abs().max())
         return float(e0)
 
     agree()
-    graphs = compiled._compiled.graphs
-    assert len(graphs) == 1
+    traced = len(graphs) - start  # 1, or 0 if an earlier test traced this structure
     for m in (eager, compiled):
         m.term("axial").force.fill_(0.7)
     agree()
     for m in (eager, compiled):
         m.term("axial").force = torch.tensor(0.2, dtype=torch.float64)
     e_signed = agree()
-    assert len(graphs) == 1
+    assert len(graphs) - start == traced
     for m in (eager, compiled):
         m.term("non_overlap").signed = False
     assert agree() != e_signed  # some tetrahedra are inverted at this amplitude
-    assert len(graphs) == 2
+    assert len(graphs) - start == traced + 1
     for m in (eager, compiled):
         m.terms[0] = tb.Bending(2.0, 5.0).to(torch.float64)
-    agree()
-    assert len(graphs) == 3
+    agree()  # the same structure as before the setting changed: its graph again
+    assert len(graphs) - start == traced + 1
     twin = copy.deepcopy(compiled)
     twin.term("axial").force.fill_(0.4)
     eager.term("axial").force.fill_(0.4)
-    e0, _ = eager.energy_and_grad(q)
-    e2, _ = twin.energy_and_grad(q)
-    assert float(e2) == pytest.approx(float(e0), rel=1e-12)
-    assert twin._compiled.graphs is graphs and len(graphs) == 4  # its own terms, by identity
+    agree(twin)
+    other, other_eager = tb.compile(build(), cpp_wrapper=False), build()
+    agree(other, other_eager)
+    assert len(graphs) - start == traced + 1  # no new graph for the copy or the new model
 
 
 def test_compile_names_a_term_that_branches_on_values():
@@ -316,8 +321,7 @@ def test_compile_serves_a_term_with_a_plain_tensor_attribute_through_dynamo():
     compiled = tb.compile(copy.deepcopy(eager), cpp_wrapper=False)
     q = eager.initial_state(1)
     torch.testing.assert_close(compiled.energy_and_grad(q), eager.energy_and_grad(q), rtol=1e-12, atol=1e-14)
-    from torchbundle.compiling import _DYNAMO
-    assert list(compiled._compiled.graphs.values()) == [_DYNAMO]
+    assert compiled._compiled.gv is not None  # the torch.compile'd function served it
 
 
 @pytest.mark.slow

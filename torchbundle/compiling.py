@@ -33,14 +33,40 @@ RECOMPILE_LIMIT = 64  # distinct (shape, dtype, model structure) graphs per proc
 
 
 class _GraphKey(tuple):
-    """What a traced energy-and-gradient graph is specialised to: the state's
-    shape, dtype and device, the model's terms (by identity, and the version
-    of their non-tensor settings, which :class:`EnergyTerm` counts on every
-    assignment) and the shape of every buffer (per-scene coefficients change
-    shape when a batch is sliced)."""
+    """What a traced energy-and-gradient graph is specialised to: the model's
+    :func:`structure` (recomputed when a term is replaced or a term's
+    non-tensor setting changes, which :class:`EnergyTerm` counts on every
+    assignment), the state's shape, dtype and device, and the shape of every
+    buffer (per-scene coefficients change shape when a batch is sliced)."""
 
 
 _DYNAMO = object()  # a graph key whose energy make_fx could not trace: torch.compile serves it
+# Traced graphs by _GraphKey, for every model of the process: a new model of a
+# structure and shape seen before (a sweep's, a benchmark's) reuses the graph.
+_GRAPHS: dict = {}
+
+
+def _setting(v):
+    """A module setting as a hashable part of a graph key."""
+    if v is None or isinstance(v, (bool, int, float, str)):
+        return v
+    if isinstance(v, (tuple, list)) and all(x is None or isinstance(x, (bool, int, float, str)) for x in v):
+        return tuple(v)
+    return ("object", id(v))  # anything else: this object only
+
+
+def structure(model: Model) -> tuple:
+    """What a traced graph depends on besides its inputs: every module's type,
+    its buffers' names in order, and its non-tensor settings (the public
+    attributes that are not tensors or modules: ``NonOverlap.signed``, the
+    lattice's ``n``, ``r``, ``kind``...)."""
+    out = []
+    for name, mod in model.named_modules():
+        settings = tuple(sorted((k, _setting(v)) for k, v in mod.__dict__.items()
+                                if not k.startswith("_") and k not in ("training", "settings_version")
+                                and not isinstance(v, (torch.Tensor, torch.nn.Module))))
+        out.append((name, type(mod), tuple(k for k, b in mod._buffers.items() if b is not None), settings))
+    return tuple(out)
 
 
 class _CompiledEnergy:
@@ -58,10 +84,10 @@ class _CompiledEnergy:
     torch's L-BFGS) stays a ``torch.compile`` with dynamo's guards.
     """
 
-    def __init__(self, options: dict, direct: bool = True, graphs: dict | None = None):
+    def __init__(self, options: dict, direct: bool = True):
         self.options = options
         self.direct = direct
-        self.graphs = {} if graphs is None else graphs  # _GraphKey -> compiled callable, shared with copies
+        self.graphs = _GRAPHS  # _GraphKey -> compiled callable, for every model with these options
         self.owner = None
         self.fn = None
         self.gv_owner = None
@@ -90,9 +116,11 @@ class _CompiledEnergy:
         if self.leaves_owner != owner:  # a new model (a copy) or new terms: find the buffers again
             self.leaves = [(mod, name) for mod in model.modules() for name, b in mod._buffers.items()
                            if b is not None]
+            inductor = tuple(sorted((k, _setting(v)) for k, v in (self.options.get("options") or {}).items()))
+            self.structure = (structure(model), inductor)
             self.leaves_owner = owner
         bufs = [mod._buffers[name] for mod, name in self.leaves]
-        key = _GraphKey((q.shape, q.dtype, q.device, terms, tuple(b.shape for b in bufs)))
+        key = _GraphKey((self.structure, q.shape, q.dtype, q.device, tuple(b.shape for b in bufs)))
         fn = self.graphs.get(key)
         if fn is None:
             fn = self.graphs[key] = self._trace(model, q, bufs) or _DYNAMO
@@ -154,7 +182,7 @@ class _CompiledEnergy:
 
     def __deepcopy__(self, memo):
         # the copy reads its own buffers at each call, so the traced graphs serve it too
-        return _CompiledEnergy(dict(self.options), self.direct, self.graphs)
+        return _CompiledEnergy(dict(self.options), self.direct)
 
 
 def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = True, mode: str | None = None,
