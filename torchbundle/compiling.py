@@ -16,9 +16,9 @@ traced once per shape by ``make_fx`` and compiled by inductor directly, with
 the model's buffers as graph inputs read at every call, not through dynamo:
 dynamo's guards and frame evaluation were a quarter of a compiled evaluation
 of the thesis-sized bundle. What dynamo's guards did is kept by the graph's
-key (:class:`_GraphKey`): the state's shape, dtype and device, the terms (a
-term replaced, or a non-tensor setting such as ``NonOverlap.signed``
-changed, retraces) and every buffer's shape. A tensor a term holds outside
+key (``_GRAPHS``): the model's :func:`structure` (a term replaced, or a
+non-tensor setting such as ``NonOverlap.signed`` changed, retraces), the
+state's shape, dtype and device, and every buffer's shape. A tensor a term holds outside
 its registered buffers cannot be an input; such a model goes through
 ``torch.compile`` as before.
 """
@@ -32,17 +32,14 @@ from .model import Model
 RECOMPILE_LIMIT = 64  # distinct (shape, dtype, model structure) graphs per process
 
 
-class _GraphKey(tuple):
-    """What a traced energy-and-gradient graph is specialised to: the model's
-    :func:`structure` (recomputed when a term is replaced or a term's
-    non-tensor setting changes, which :class:`EnergyTerm` counts on every
-    assignment), the state's shape, dtype and device, and the shape of every
-    buffer (per-scene coefficients change shape when a batch is sliced)."""
-
-
 _DYNAMO = object()  # a graph key whose energy make_fx could not trace: torch.compile serves it
-# Traced graphs by _GraphKey, for every model of the process: a new model of a
-# structure and shape seen before (a sweep's, a benchmark's) reuses the graph.
+# Traced energy-and-gradient graphs of every model of the process, by key:
+# (the model's structure() and the inductor options, the state's shape, dtype
+# and device, every buffer's shape). The structure is recomputed when a term
+# is replaced or a term's non-tensor setting changes (EnergyTerm counts its
+# assignments); buffer shapes change when a batch's coefficients are sliced.
+# A new model of a structure and shape seen before (a sweep's, a benchmark's,
+# a Model.select copy) reuses the graph.
 _GRAPHS: dict = {}
 
 
@@ -73,13 +70,14 @@ class _CompiledEnergy:
     """The compiled energy of one model.
 
     ``energy_and_grad`` (every solver but torch's L-BFGS) runs a graph traced
-    once per :class:`_GraphKey` by ``make_fx`` (``torch.func.grad_and_value``
+    once per key of ``_GRAPHS`` by ``make_fx`` (``torch.func.grad_and_value``
     of the eager energy, with the model's buffers as inputs) and compiled by
     inductor: no dynamo at call time, so no guards and no frame evaluation,
     which were ~25% of a compiled evaluation of the 5x15x40 bundle
     (603 us against 814 us in one process). The buffers are read from the
     model at every call, so coefficients may change value or batch size
-    freely; graphs are shared with the model's copies (``Model.select``).
+    freely; graphs are shared by every model of the same structure (the
+    model's copies from ``Model.select`` among them).
     ``__call__`` (the energy alone, differentiated by autograd afterwards:
     torch's L-BFGS) stays a ``torch.compile`` with dynamo's guards.
     """
@@ -87,13 +85,14 @@ class _CompiledEnergy:
     def __init__(self, options: dict, direct: bool = True):
         self.options = options
         self.direct = direct
-        self.graphs = _GRAPHS  # _GraphKey -> compiled callable, for every model with these options
+        self.graphs = _GRAPHS  # key -> compiled callable (or _DYNAMO), shared by every model
         self.owner = None
         self.fn = None
         self.gv_owner = None
         self.gv = None
-        self.leaves_owner = None
-        self.leaves = None
+        self.leaves_owner = None  # (model, terms) the next two were found for
+        self.leaves = None  # (module, buffer name) of every buffer: the graph's inputs after q
+        self.structure = None
 
     def __call__(self, model: Model, q: torch.Tensor) -> torch.Tensor:
         if self.owner != id(model) or self.fn is None:
@@ -120,7 +119,7 @@ class _CompiledEnergy:
             self.structure = (structure(model), inductor)
             self.leaves_owner = owner
         bufs = [mod._buffers[name] for mod, name in self.leaves]
-        key = _GraphKey((self.structure, q.shape, q.dtype, q.device, tuple(b.shape for b in bufs)))
+        key = (self.structure, q.shape, q.dtype, q.device, tuple(b.shape for b in bufs))
         fn = self.graphs.get(key)
         if fn is None:
             fn = self.graphs[key] = self._trace(model, q, bufs) or _DYNAMO
@@ -202,7 +201,8 @@ def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = Tru
             the CPU, where it saves about 10% of an evaluation of the
             thesis-sized bundle (some 70 buffers are allocated per call), at
             the cost of about 10 s more on the first, cold compile.
-        **options: inductor options passed as ``torch.compile(options=...)``.
+        **options: inductor options (``torch.compile``'s ``options=``), for
+            the traced graph and the ``torch.compile`` path alike.
 
     Raises ``torch._dynamo.config.recompile_limit`` to at least
     ``RECOMPILE_LIMIT`` (64) for the process: every compiled model shares one
