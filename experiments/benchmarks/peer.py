@@ -75,9 +75,9 @@ def torchbundle_column(n: int, gtol: float = 1e-5, seed: int | str = 0, method: 
 
 def seed_spread(n: int, history_size: int, seeds=range(10), coordinates: str = "edges", c3: float = 1e4,
                 compiled: bool = True) -> dict:
-    """The solve from 10 random starts: median wall time, evaluations, and
-    how many ended within 1% (the straight column is a saddle that L-BFGS can
-    stop at)."""
+    """The solve from each of ``seeds`` (ints: random starts; ``"mode"``: the
+    first-mode start, repeated): median wall time, evaluations, and how many
+    ended within 1% (the straight column is a saddle that L-BFGS can stop at)."""
     runs = [torchbundle_column(n, seed=s, compiled=compiled, history_size=history_size, coordinates=coordinates, c3=c3)
             for s in seeds]
     walls = sorted(r["wall_s"] for r in runs)
@@ -205,15 +205,8 @@ def main(quick: bool = False) -> dict:
                    dict(compiled=True, history_size=20, coordinates="joints")]
         for cfg in configs:
             for start in ("random", "mode"):
-                if start == "random":
-                    row = seed_spread(n, seeds=seeds, c3=C3, **cfg)
-                else:  # one deterministic start: the median of 5 repeats
-                    runs = sorted((torchbundle_column(n, seed="mode", c3=C3, **cfg) for _ in range(5)),
-                                  key=lambda r: r["wall_s"])
-                    r = runs[2]
-                    row = dict(n=n, seeds=1, median_wall_s=r["wall_s"], median_evaluations=r["evaluations"],
-                               min_evaluations=r["evaluations"], max_evaluations=r["evaluations"],
-                               within_1pct=int(r["rel_error"] <= 0.01), max_end_offset=r["end_offset"], c3=C3, **cfg)
+                # the mode start is deterministic: the median of 5 repeats of it
+                row = seed_spread(n, seeds=seeds if start == "random" else ["mode"] * 5, c3=C3, **cfg)
                 row["start"] = start
                 row["speedup_vs_pyelastica"] = pe.get(start, float("nan")) / row["median_wall_s"]
                 if cfg["compiled"] and cfg["history_size"] == 10 and cfg["coordinates"] == "edges" and start == "random":
