@@ -8,7 +8,7 @@ import pytest
 import torch
 
 import torchbundle as tb
-from torchbundle.batched import _two_loop, batched_lbfgs, scenes
+from torchbundle.solvers.batched import _two_loop, batched_lbfgs, scenes
 from torchbundle.energy.non_overlap import corner_volumes, signed_volumes, tetrahedron_layout
 from torchbundle.energy.springs import spring_strain_sq
 
@@ -102,7 +102,7 @@ def test_chunked_evaluation_gives_the_same_solve(S, chunk, monkeypatch):
     left over evaluated one by one (3 scenes in chunks of 2: 2 + 1) or as a
     padded chunk (5 of 6 pending in chunks of 6: 5 + a repeat), change
     nothing but the cost."""
-    import torchbundle.batched as batched
+    import torchbundle.solvers.batched as batched
 
     model, q0 = small_batch(S)
     a = batched_lbfgs(model, q0, gtol=1e-7, subset=True)
@@ -120,7 +120,7 @@ def test_chunked_evaluation_gives_the_same_solve(S, chunk, monkeypatch):
 
 
 def test_chunk_plan_pads_only_a_nearly_full_last_chunk():
-    from torchbundle.batched import chunk_plan
+    from torchbundle.solvers.batched import chunk_plan
 
     assert chunk_plan(16, 8) == [(0, 8), (8, 8)]
     assert chunk_plan(1, 8) == [(0, 1)]  # the last running scene pays for one, not eight

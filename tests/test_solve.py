@@ -133,7 +133,7 @@ def test_scipy_bridge_with_other_methods():
 
 
 def test_joint_coordinates_are_a_change_of_variables_with_its_adjoint_gradient():
-    from torchbundle.solve import edges_to_joints, joint_gradient, joints_to_edges
+    from torchbundle.solvers.scipy_bridge import edges_to_joints, joint_gradient, joints_to_edges
 
     rng = np.random.default_rng(0)
     q = rng.normal(size=(2, 3, 7))

@@ -443,7 +443,7 @@ def test_batched_nonfinite_scene_does_not_stop_the_others():
     q0 = model.initial_state([0, 1, 2])
     res = tb.minimize(model, q0, method="batched", on_nonfinite="return")
     assert res.converged.tolist() == [True, False, True]
-    assert res.status[1].startswith("stopped: trial steps")
+    assert res.reasons[1].startswith("stopped: trial steps")
     assert torch.isfinite(res.q).all() and torch.isfinite(res.energy).all()
 
 

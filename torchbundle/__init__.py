@@ -11,7 +11,7 @@ from .geometry import Geometry, positions, tangents
 from .lattice import AxisymmetricLattice, CartesianLattice, HexagonalLattice, Lattice, TriangulatedLattice
 from .model import Model
 from .compiling import compile, is_compiled, uncompile  # noqa: A001  tb.compile(model): the energy path through torch.compile
-from .solve import IterationInfo, NonFiniteError, Result, grad_rms, minimize, scipy_hessp, scipy_objective
+from .solvers import IterationInfo, NonFiniteError, Result, grad_rms, minimize, scipy_hessp, scipy_objective
 from . import analysis, stability  # noqa: E402  tb.analysis.classify, tb.stability.critical_load
 from .continuation import continuation, seed_consistency  # noqa: E402  load paths
 from .io import load_result

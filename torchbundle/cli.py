@@ -30,7 +30,7 @@ from .energy import AxialLoad, Bending, EnergyTerm, NonOverlap, PinchLoad, Radia
 from .io import save_solve, write_json
 from .lattice import AxisymmetricLattice, CartesianLattice, HexagonalLattice, Lattice, TriangulatedLattice
 from .model import Model
-from .solve import IterationInfo, Result, minimize
+from .solvers import IterationInfo, Result, minimize
 
 log = logging.getLogger("torchbundle")
 

@@ -27,7 +27,7 @@ import torch
 
 from .analysis.classify import Thresholds, classify
 from .model import Model
-from .solve import minimize
+from .solvers import minimize
 
 
 @dataclass

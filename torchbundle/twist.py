@@ -25,7 +25,7 @@ import torch
 
 from .boundary import Pinned
 from .model import Model
-from .solve import Result, minimize
+from .solvers import Result, minimize
 
 __all__ = ["pinned_term", "set_twist", "torque", "sweep", "twist_sweep"]
 

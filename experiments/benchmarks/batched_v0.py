@@ -16,7 +16,7 @@ import time
 
 import torch
 
-from torchbundle.solve import IterationInfo, NonFiniteError, Result
+from torchbundle.solvers import IterationInfo, NonFiniteError, Result
 
 STATUS = {0: "running", 1: "converged", 2: "stalled (no decrease; gradient RMS above gtol)", 3: "reached max_iter",
           4: "non-finite at the initial state", 5: "reached time_limit",
@@ -161,7 +161,7 @@ def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, hist
     res = Result(q=q, energy=f.detach(), energies=energies, grad_rms=rms.detach(), converged=status == 1,
                  iterations=iters, evaluations=evals, wall_time=time.perf_counter() - t0, message=message,
                  method="batched", history=history)
-    res.status = [STATUS[int(v)] for v in status]
+    res.reasons = [STATUS[int(v)] for v in status]
     if bool((status == 4).any()) and on_nonfinite == "raise":
         raise NonFiniteError(f"{int((status == 4).sum())} scene(s) have a non-finite energy or gradient at the "
                              f"initial state (check the loads and q0)", res)

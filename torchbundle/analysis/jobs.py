@@ -247,7 +247,7 @@ def phase_diagram_asm(cfg, outdir: Path) -> dict:
     from omegaconf import OmegaConf
 
     from .. import cli
-    from ..solve import minimize
+    from ..solvers import minimize
     from . import plots
     from .classify import classify
 

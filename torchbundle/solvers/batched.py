@@ -28,7 +28,7 @@ from contextlib import contextmanager
 
 import torch
 
-from .solve import IterationInfo, NonFiniteError, Result
+from .result import IterationInfo, NonFiniteError, Result
 
 STATUS = {0: "running", 1: "converged", 2: "stalled (no decrease; gradient RMS above gtol)", 3: "reached max_iter",
           4: "non-finite at the initial state", 5: "reached time_limit",
@@ -118,7 +118,7 @@ def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, hist
     default: 8, or S if fewer, for a compiled model, so that two graphs
     serve every step; none otherwise). Results are the same either way, to rounding.
     """
-    from .compiling import is_compiled
+    from ..compiling import is_compiled
 
     t0 = time.perf_counter()
     shape = q0.shape
@@ -288,7 +288,7 @@ def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, hist
     res = Result(q=q, energy=f.detach(), energies=energies, grad_rms=rms.detach(), converged=status == 1,
                  iterations=iters, evaluations=evals, wall_time=time.perf_counter() - t0, message=message,
                  method="batched", history=history)
-    res.status = [STATUS[int(v)] for v in status]
+    res.reasons = [STATUS[int(v)] for v in status]  # why each scene stopped
     if interrupted is not None:
         interrupted.result = res
         raise interrupted

@@ -1,0 +1,317 @@
+"""``tb.minimize``: one entry point for every method, and the ``auto`` rules.
+
+Every method stops on the gradient RMS over all angles ``<= gtol``
+(docs/model.md, "Solvers"), never returns a non-finite state (the best finite
+state seen is kept), and every converged result carries a certificate:
+``min_eigenvalue`` and ``stable`` (:mod:`.certify`). ``Result.status`` is
+``converged``, ``saddle`` or ``not_converged``.
+"""
+from __future__ import annotations
+
+import math
+import numbers
+import time
+from typing import Callable
+
+import numpy as np
+import torch
+
+from ..model import Model
+from .batched import batched_lbfgs
+from .certify import certify as _certify
+from .certify import escape as _escape
+from .hessian import HessianAssembler
+from .lbfgs import _torch_lbfgs
+from .newton import newton
+from .result import NonFiniteError, Result, _stack, _unbatch
+from .scipy_bridge import _scipy, _scipy_batch
+
+METHODS = ("auto", "newton", "lbfgs", "scipy", "batched")
+COORDINATES = ("edges", "joints")
+MAX_ESCAPES = 3
+
+
+def _number(name, v, *, integer=False):
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (numbers.Integral if integer else numbers.Real)):
+        kind = "an integer" if integer else "a number"
+        raise TypeError(f"{name} must be {kind}, got {v!r} ({type(v).__name__})")
+    return int(v) if integer else float(v)
+
+
+def minimize(model: Model, q0, method: str = "auto", gtol: float = 1e-5, max_iter: int = 10000,
+             time_limit: float | None = None, history_size: int = 10, callback: Callable | None = None,
+             on_nonfinite: str = "raise", coordinates: str = "edges", certify: bool = True,
+             escape: bool = True) -> Result:
+    """Minimise ``model.energy`` from ``q0``.
+
+    Args:
+        model: the :class:`Model`.
+        q0: (2, F, n) for one scene, or (S, 2, F, n) for a batch.
+        method: ``"auto"`` (default: the rules of :func:`auto_plan`, measured
+            in experiments/benchmarks/README.md), ``"newton"`` (damped Newton on
+            the exact sparse Hessian, :mod:`torchbundle.solvers.newton`),
+            ``"lbfgs"`` (torch.optim.LBFGS with strong Wolfe line search;
+            a batch is solved by the batched L-BFGS), ``"scipy"`` (SciPy
+            L-BFGS-B through :func:`scipy_objective`; a batch scene by scene),
+            or ``"batched"`` (the batched L-BFGS, also for one scene).
+        gtol: converged when the gradient RMS over all angles is ``≤ gtol``.
+        max_iter: iteration limit (per scene).
+        time_limit: wall-clock limit in seconds; the best state so far is
+            returned, marked not converged. Default: none. For a batch it
+            bounds the whole batch, not each scene.
+        history_size: L-BFGS memory.
+        callback: called with an :class:`IterationInfo` after each iteration.
+        on_nonfinite: ``"raise"`` raises :class:`NonFiniteError` (carrying the
+            last finite state) when the start is non-finite or no finite
+            progress is possible; ``"return"`` returns that state, not converged.
+        coordinates: the variables L-BFGS works in (``method="scipy"`` only).
+            ``"edges"`` (default): the angles ``q`` of MODEL.md §1.
+            ``"joints"``: the turn at each joint, ``z_k = q_k - q_{k-1}``
+            (:func:`edges_to_joints`). Bending is then diagonal in the
+            variables, so on bending-dominated problems (single filaments,
+            the elastica) the evaluations no longer grow with ``n``: for the
+            pinned column at 1.1 P_cr, 131 and 171 against 317 and 601 at
+            n = 64 and 128 (median of ten random starts), no gain at n <= 32
+            (experiments/benchmarks/README.md, sections 4 and 6). On a bundle,
+            where springs, non-overlap and the clamp couple the angles, it is
+            slower (3.5x the evaluations on the 5x15 bundle), so it is not the
+            default. A stiff end penalty (``Pinned(c3)`` with large ``c3``)
+            weakens the gain. The energy and the convergence test (the RMS
+            of ``dE/dq``) are the same in both, but the path is not: from
+            one start the two may reach different minima (from a first-mode
+            start of the pinned column at 2-9.3 P_cr, joints reached the
+            inverted state in 5 of 8 runs).
+        certify: compute the certificate (:mod:`torchbundle.solvers.certify`):
+            ``min_eigenvalue`` and ``stable`` of each converged result.
+        escape: a converged state that the certificate finds to be a saddle
+            is pushed along its negative-curvature direction and solved
+            again (at most three times); ``escape=False`` returns the saddle,
+            with ``stable=False`` and ``status == "saddle"``.
+
+    Returns:
+        :class:`Result`.
+    """
+    if not isinstance(model, Model):
+        raise TypeError(f"model must be a torchbundle Model, got {type(model).__name__}")
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if on_nonfinite not in ("raise", "return"):
+        raise ValueError(f"on_nonfinite must be 'raise' or 'return', got {on_nonfinite!r}")
+    gtol = _number("gtol", gtol)
+    if not (gtol > 0 and math.isfinite(gtol)):
+        raise ValueError(f"gtol must be a positive number, got {gtol!r}")
+    max_iter = _number("max_iter", max_iter, integer=True)
+    if max_iter < 1:
+        raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
+    if time_limit is not None:
+        time_limit = _number("time_limit (seconds or None)", time_limit)
+        if not time_limit > 0:
+            raise ValueError(f"time_limit must be positive seconds or None, got {time_limit!r}")
+    history_size = _number("history_size", history_size, integer=True)
+    if history_size < 1:
+        raise ValueError(f"history_size must be a positive integer (the L-BFGS memory; 10 is typical), "
+                         f"got {history_size!r}")
+    if callback is not None and not callable(callback):
+        raise TypeError(f"callback must be callable (it gets an IterationInfo), got {type(callback).__name__}")
+    if coordinates not in COORDINATES:
+        raise ValueError(f"coordinates must be one of {COORDINATES}, got {coordinates!r}")
+    if coordinates != "edges" and method != "scipy":
+        raise ValueError(f"coordinates={coordinates!r} is supported by method='scipy' only, got method={method!r}")
+    for name, flag in (("certify", certify), ("escape", escape)):
+        if not isinstance(flag, (bool, np.bool_)):
+            raise TypeError(f"{name} must be True or False, got {flag!r}")
+    if isinstance(q0, np.ndarray):
+        q0 = torch.as_tensor(np.ascontiguousarray(q0), dtype=model.dtype, device=model.device)
+    model.check_state(q0)
+    q0 = q0.detach().contiguous()  # any layout in (permuted strides, Fortran order): torch's LBFGS views it flat
+    if q0.ndim > 4:
+        raise ValueError(f"q0 must be (2, F, n) or (S, 2, F, n), got {tuple(q0.shape)}")
+    if q0.ndim == 4 and q0.shape[0] == 0:
+        raise ValueError("q0 is an empty batch (S = 0): give at least one scene")
+    S = model.batch_size()
+    if q0.ndim == 3 and S is not None:
+        q0 = q0.expand((S,) + q0.shape).clone()
+    if q0.ndim == 4 and S is not None and q0.shape[0] != S:
+        raise ValueError(f"q0 has {q0.shape[0]} scenes but the coefficients have {S}; give q0 of shape "
+                         f"({S}, 2, F, n), e.g. model.initial_state(list_of_{S}_seeds), or one (2, F, n) state")
+    kw = dict(gtol=gtol, max_iter=max_iter, time_limit=time_limit, history_size=history_size,
+              callback=callback, on_nonfinite=on_nonfinite)
+    opts = dict(certify=certify, escape=escape, coordinates=coordinates)
+    if q0.ndim == 4:
+        return _batch(model, q0, method, kw, opts)
+    if method == "batched":
+        try:
+            res = batched_lbfgs(model, q0[None], **kw)
+        except (NonFiniteError, KeyboardInterrupt) as exc:
+            if getattr(exc, "result", None) is not None:
+                exc.result = _unbatch(exc.result)  # one scene in, one scene out
+            raise
+        return _finish_one(model, _unbatch(res), method, kw, opts, time.perf_counter() - res.wall_time)
+    return _solve_one(model, q0, method, kw, opts)
+
+
+# -- auto -------------------------------------------------------------------
+# Measured in experiments/benchmarks/README.md ("Solver"): below this many
+# Hessian-vector products per assembly, Newton from the start beats L-BFGS to
+# every tolerance; above it, L-BFGS takes the solve to SWITCH_GTOL and Newton
+# finishes (a few quadratic steps), since one assembly costs as much as
+# hundreds of L-BFGS iterations.
+NEWTON_WORK = 200_000   # products x unknowns of one assembly
+SWITCH_GTOL = 1e-5
+
+
+def auto_plan(model: Model, gtol: float) -> list[tuple[str, float]]:
+    """The stages ``auto`` runs for one scene of ``model``: ``[(method, gtol), ...]``.
+
+    * ``[("newton", gtol)]`` when one assembly of the exact Hessian costs at
+      most ``NEWTON_WORK`` (products x unknowns): single filaments up to
+      n ~ 300, small bundles;
+    * ``[("lbfgs", max(gtol, SWITCH_GTOL)), ("newton", gtol)]`` otherwise (the
+      Newton stage only when ``gtol < SWITCH_GTOL``, or when L-BFGS stops short).
+    """
+    one = model if model.batch_size() is None else model.select(0)
+    asm = HessianAssembler(one)
+    if asm.num_products * asm.N <= NEWTON_WORK:
+        return [("newton", gtol)]
+    return [("lbfgs", max(gtol, SWITCH_GTOL)), ("newton", gtol)]
+
+
+def _run(model, q0, method, kw, coordinates) -> Result:
+    if method == "newton":
+        return newton(model, q0, **kw)
+    if method == "scipy":
+        return _scipy(model, q0, coordinates=coordinates, **kw)
+    if method == "batched":
+        return _unbatch(batched_lbfgs(model, q0[None], **kw))
+    return _torch_lbfgs(model, q0, **kw)
+
+
+def _remaining(kw, t0):
+    if kw["time_limit"] is None:
+        return None
+    return max(kw["time_limit"] - (time.perf_counter() - t0), 1e-3)
+
+
+def _run_plan(model, q, plan, kw, opts, t0, stages) -> Result:
+    res, evals, iters, history = None, 0, 0, []
+    for i, (method, tol) in enumerate(plan):
+        if res is not None and bool(res.converged) and float(res.grad_rms) <= tol:
+            continue
+        if res is not None and "time_limit" in res.message:
+            break
+        r = _run(model, q, method, {**kw, "gtol": tol, "time_limit": _remaining(kw, t0)}, opts["coordinates"])
+        stages.append(method)
+        evals += r.evaluations
+        iters += int(r.iterations)
+        history += list(r.history)
+        q, res = r.q, r
+    res.evaluations, res.iterations, res.history = evals, torch.tensor(iters), history
+    return res
+
+
+def _solve_one(model, q0, method, kw, opts) -> Result:
+    t0 = time.perf_counter()
+    plan = auto_plan(model, kw["gtol"]) if method == "auto" else [(method, kw["gtol"])]
+    stages: list = []
+    res = _run_plan(model, q0, plan, kw, opts, t0, stages)
+    res.stages = stages
+    return _finish_one(model, res, method, kw, opts, t0, plan)
+
+
+def _finish_one(model, res, method, kw, opts, t0, plan=None) -> Result:
+    """Certify a one-scene result, escaping saddles (``opts``), and set its method and time."""
+    plan = plan or [(method, kw["gtol"])]
+    stages = list(res.stages) or [method]
+    if opts["certify"] and bool(res.converged):
+        asm = getattr(res, "_assembler", None)
+        cert = _certify(model, res.q, assembler=asm)
+        stages.append("certify")
+        escapes = 0
+        while not cert.stable and opts["escape"] and escapes < MAX_ESCAPES:
+            if kw["time_limit"] is not None and time.perf_counter() - t0 > kw["time_limit"]:
+                break
+            q1 = _escape(model, res.q, cert)
+            if q1 is None:
+                break
+            escapes += 1
+            stages.append("escape")
+            sub: list = []
+            r = _run_plan(model, q1, plan, kw, opts, t0, sub)
+            stages += sub
+            r.evaluations += res.evaluations
+            r.iterations = r.iterations + res.iterations
+            res = r
+            if not bool(res.converged):
+                break
+            cert = _certify(model, res.q, assembler=getattr(res, "_assembler", asm), v0=cert.vector)
+            stages.append("certify")
+        if bool(res.converged):
+            res.min_eigenvalue = torch.tensor(cert.min_eigenvalue, dtype=torch.float64)
+            res.stable = torch.tensor(bool(cert.stable))
+            if not cert.stable:
+                why = ("escape=False" if not opts["escape"] else
+                       f"no lower state found along it after {escapes} escape(s)")
+                res.message += (f"; a saddle: the lowest Hessian eigenvalue is {cert.min_eigenvalue:.3e} "
+                                f"< -{cert.tol:.1e} ({why})")
+        else:
+            res.stable = torch.tensor(False)
+    elif opts["certify"]:
+        res.stable = torch.tensor(False)
+    res.stages = stages
+    res.method = method
+    res.wall_time = time.perf_counter() - t0
+    return res
+
+
+def _batch(model, q0, method, kw, opts) -> Result:
+    """S scenes: L-BFGS stages batched, Newton stages and certificates scene by scene."""
+    t0 = time.perf_counter()
+    S = q0.shape[0]
+    per_scene = model.batch_size() is not None
+    models = [model.select(s) if per_scene else model for s in range(S)]
+    plan = auto_plan(models[0], kw["gtol"]) if method == "auto" else [(method, kw["gtol"])]
+    first, tol0 = plan[0]
+    if first in ("lbfgs", "batched"):
+        res = batched_lbfgs(model, q0, **{**kw, "gtol": tol0})
+        done = [_unbatch_scene(res, s) for s in range(S)]
+        for r in done:
+            r.stages = ["batched"]
+        rest = plan[1:]
+    elif first == "scipy":
+        res = _scipy_batch(model, q0, coordinates=opts["coordinates"], **{**kw, "gtol": tol0})
+        done = [_unbatch_scene(res, s) for s in range(S)]
+        for r in done:
+            r.stages = ["scipy"]
+        rest = plan[1:]
+    else:
+        done, rest = [None] * S, plan
+    out = []
+    for s in range(S):
+        r = done[s]
+        t_s = time.perf_counter()
+        if rest:
+            stages = list(r.stages) if r is not None else []
+            q = q0[s] if r is None else r.q
+            r2 = _run_plan(models[s], q, rest, kw, opts, t0, stages)
+            if r is not None:
+                r2.evaluations += r.evaluations
+                r2.iterations = r2.iterations + r.iterations
+            r2.stages = stages
+            r = r2
+        r = _finish_one(models[s], r, method, kw, opts, t_s, plan)
+        out.append(r)
+    res = _stack(out, method, t0)
+    res.stages = [r.stages for r in out]
+    return res
+
+
+def _unbatch_scene(res: Result, s: int) -> Result:
+    return Result(q=res.q[s], energy=res.energy[s], energies={k: v[s] for k, v in res.energies.items()},
+                  grad_rms=res.grad_rms[s], converged=res.converged[s], iterations=res.iterations[s],
+                  evaluations=res.evaluations, wall_time=res.wall_time, message=_scene_message(res, s),
+                  method=res.method, history=res.history[s] if isinstance(res.history[0], list) else [])
+
+
+def _scene_message(res, s):
+    reasons = getattr(res, "reasons", None)
+    return reasons[s] if reasons else res.message

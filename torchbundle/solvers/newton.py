@@ -1,0 +1,118 @@
+"""Damped Newton on the exact sparse Hessian (:mod:`.hessian`).
+
+Each iteration assembles the Hessian ``H`` at the current state, factors
+``H + mu I`` with diagonal pivots (:func:`~.hessian.symmetric_factor`, whose
+pivots give the inertia), and takes the step ``p = -(H + mu I)^-1 g``.
+``mu`` is the Levenberg-Marquardt damping of a trust region: zero while the
+full Newton step is accepted, raised until ``H + mu I`` is positive definite
+and the step lowers the energy, lowered again after good steps. Far from a
+minimum this is a regularised descent; near one it is Newton's method, with
+quadratic convergence.
+
+Acceptance: a step is taken when the energy falls by at least a tenth of
+the quadratic model's prediction. Where that fall is below the arithmetic's
+resolution of the energy (float32 near a minimum: ``|E| eps``), the energy
+cannot judge a step, and the gradient does: the step is taken when it
+lowers the gradient norm. That is what lets a float32 solve reach the
+float32 minimum instead of stopping where its energies stop changing.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Callable
+
+import numpy as np
+import torch
+
+from ._track import _attach_partial, _Converged, _finish, _Tracker
+from .hessian import Factor, HessianAssembler
+from .result import IterationInfo, grad_rms
+
+
+def newton(model, q0, *, gtol: float, max_iter: int, time_limit: float | None, callback: Callable | None,
+           on_nonfinite: str, max_step: float = 0.5, assembler: HessianAssembler | None = None, **_):
+    """Minimise one scene of ``model`` from ``q0`` (2, F, n) by damped Newton.
+
+    ``max_step``: the largest change of any angle in one step (radians); a
+    longer Newton step is scaled down to it.
+    Returns a :class:`~torchbundle.solvers.result.Result` with ``method="newton"``;
+    the assembler (with the last Hessian) is left on ``result._assembler``.
+    """
+    t0 = time.perf_counter()
+    tracker = _Tracker(gtol, time_limit, t0)
+    asm = assembler if assembler is not None else HessianAssembler(model)
+    dt, dev = model.dtype, model.device
+    shape = tuple(q0.shape)
+    N = int(np.prod(shape))
+    eps = torch.finfo(dt).eps
+    history: list = []
+    q = q0.detach().clone()
+    it = 0
+    mu = 0.0
+    converged, message = False, ""
+    H = None
+
+    def evaluate(x):
+        e, g = model.energy_and_grad(x)
+        return e.detach(), g.detach()
+
+    try:
+        e, g = evaluate(q)
+        tracker.record(q, e, g)  # raises _Converged at once if q0 is already converged
+        if not (math.isfinite(float(e)) and bool(torch.isfinite(g).all())):
+            return _finish(model, tracker, q0, False, 0, t0, "non-finite start", "newton", history, on_nonfinite)
+        while it < max_iter:
+            it += 1
+            H = asm.assemble(q)
+            diag = np.abs(H.diagonal())
+            mu_floor = max(1e-10 * float(diag.max() if diag.size else 1.0), 1e-300)
+            gn = g.reshape(-1).cpu().numpy().astype(np.float64)
+            e0 = float(e)
+            g_norm = float(np.linalg.norm(gn))
+            accepted = False
+            Hd = H.toarray() if N <= 4000 else None
+            for _ in range(60):
+                fac = Factor(H, mu, dense=Hd)
+                if not fac.pd:
+                    mu = max(4.0 * mu, mu_floor * 1e3)
+                    continue
+                p = -fac.solve(gn)
+                big = float(np.abs(p).max())
+                if big > max_step:
+                    p *= max_step / big
+                pred = -(gn @ p + 0.5 * p @ (H @ p))
+                pt = torch.as_tensor(p.reshape(shape), dtype=dt, device=dev)
+                e1, g1 = evaluate(q + pt)
+                f1 = float(e1)
+                finite = math.isfinite(f1) and bool(torch.isfinite(g1).all())
+                noise = 100 * eps * (abs(e0) + 1.0)
+                if finite and pred > 0 and (e0 - f1 >= 0.1 * pred or (
+                        pred < noise and e0 - f1 > -noise and float(g1.norm()) < g_norm)):
+                    accepted = True
+                    ratio = (e0 - f1) / pred if pred > noise else 1.0
+                    q, e, g = q + pt, e1, g1
+                    if ratio > 0.5 and big <= max_step:
+                        mu = 0.0 if mu <= mu_floor * 1e3 else mu / 8.0
+                    tracker.record(q, e, g)  # raises _Converged below gtol
+                    break
+                mu = max(4.0 * mu, mu_floor * 1e3)
+            history.append(tracker.best_e)
+            if callback is not None:
+                callback(IterationInfo(it, tracker.best_e, float(grad_rms(tracker.best_g)), time.perf_counter() - t0,
+                                       tracker.evals))
+            if not accepted:
+                message = "stopped: no Newton step lowers the energy or the gradient (gradient RMS above gtol)"
+                break
+        else:
+            message = f"reached max_iter={max_iter} (gradient RMS above gtol)"
+    except _Converged:
+        converged = not tracker.timed_out
+        message = "converged: gradient RMS <= gtol" if converged else f"reached time_limit={time_limit}s"
+    except KeyboardInterrupt as exc:
+        _attach_partial(exc, model, tracker, q0, it, t0, "newton", history)
+        raise
+    res = _finish(model, tracker, q0, converged, it, t0, message, "newton", history, on_nonfinite,
+                  hit_max_iter=it >= max_iter)
+    res._assembler = asm
+    return res
