@@ -60,7 +60,7 @@ def _sliceable(model) -> bool:
     (the library's own terms do), so :func:`scenes` can slice the model. A
     custom term might hold per-scene values elsewhere: such a model is always
     evaluated on the whole batch."""
-    from . import boundary, energy
+    from .. import boundary, energy
 
     builtin = {getattr(mod, name) for mod in (energy, boundary) for name in getattr(mod, "__all__", dir(mod))
                if isinstance(getattr(mod, name, None), type)}

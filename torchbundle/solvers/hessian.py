@@ -89,6 +89,7 @@ class HessianAssembler:
         self.N = 2 * self.F * self.n
         self.memory = int(memory)
         self.products = 0
+        self.checked = False
         self._build(dense)
 
     def _build(self, dense: bool) -> None:
@@ -134,19 +135,25 @@ class HessianAssembler:
         return int(self.probes.shape[0])
 
     def products_at(self, q: torch.Tensor, V: torch.Tensor) -> torch.Tensor:
-        """``H(q) v`` for each row ``v`` of ``V`` (P, 2, F, n), batched, (P, 2, F, n)."""
+        """``H(q) v`` for each row ``v`` of ``V`` (P, 2, F, n), batched, (P, 2, F, n).
+
+        The state is repeated along a batch dimension and the energy of the
+        batch differentiated twice (the model's terms take any leading batch
+        shape), which costs the same as ``is_grads_batched`` without its
+        vmap machinery."""
         model = self.model
         V = V.to(dtype=q.dtype, device=q.device)
         chunk = max(1, min(V.shape[0], self.memory // max(1, self.N)))
         out = []
         with torch.enable_grad():
-            qq = q.detach().clone().requires_grad_(True)
-            (g,) = torch.autograd.grad(model._energy_eager(qq), qq, create_graph=True)
-            if not g.requires_grad:  # an energy linear in q
-                return torch.zeros_like(V)
             for i in range(0, V.shape[0], chunk):
                 block = V[i:i + chunk]
-                (hv,) = torch.autograd.grad(g, qq, grad_outputs=block, is_grads_batched=True, retain_graph=True)
+                Q = q.detach().expand((block.shape[0],) + tuple(q.shape)).clone().requires_grad_(True)
+                (G,) = torch.autograd.grad(model._energy_eager(Q).sum(), Q, create_graph=True)
+                if not G.requires_grad:  # an energy linear in q
+                    out.append(torch.zeros_like(block))
+                    continue
+                (hv,) = torch.autograd.grad((G * block).sum(), Q)
                 out.append(hv.detach())
         self.products += V.shape[0]
         return torch.cat(out)
@@ -155,13 +162,14 @@ class HessianAssembler:
         """The symmetric (N, N) Hessian at ``q`` (2, F, n), float64 CSR.
 
         ``check``: compare one product with a random vector against the
-        matrix, and re-assemble densely if the coupling pattern was wrong."""
+        matrix the first time, and re-assemble densely (for good) if the
+        coupling pattern was wrong."""
         q = q.detach()
         hv = self.products_at(q, self.probes)
         vals = hv.reshape(-1).cpu().to(torch.float64)[self._src].numpy()
         H = sp.coo_matrix((vals, (self._rows, self._cols)), shape=(self.N, self.N)).tocsr()
         H = ((H + H.T) * 0.5).tocsr()
-        if check and not self.dense:
+        if check and not self.dense and not self.checked:
             gen = torch.Generator().manual_seed(1234)
             v = torch.randn((1, 2, self.F, self.n), generator=gen, dtype=torch.float64)
             ref = self.products_at(q, v)[0].reshape(-1).cpu().to(torch.float64).numpy()
@@ -170,6 +178,7 @@ class HessianAssembler:
             if np.abs(got - ref).max() > max(1e-7, 1e4 * torch.finfo(q.dtype).eps) * scale:
                 self._build(dense=True)
                 return self.assemble(q, check=False)
+            self.checked = True  # the pattern is the lattice's, not the state's: once is enough
         return H
 
 

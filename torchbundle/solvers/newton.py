@@ -50,6 +50,7 @@ def newton(model, q0, *, gtol: float, max_iter: int, time_limit: float | None, c
     q = q0.detach().clone()
     it = 0
     mu = 0.0
+    radius = max_step  # trust radius: the largest angle change of a step
     converged, message = False, ""
     H = None
 
@@ -72,18 +73,30 @@ def newton(model, q0, *, gtol: float, max_iter: int, time_limit: float | None, c
             g_norm = float(np.linalg.norm(gn))
             accepted = False
             Hd = H.toarray() if N <= 4000 else None
+            curv = None  # (lowest eigenvalue, its vector) once H is found indefinite
             for _ in range(60):
                 fac = Factor(H, mu, dense=Hd)
                 if not fac.pd:
+                    if curv is None:
+                        curv = _lowest(H, Hd)
+                        if curv[0] < 0:
+                            mu = max(mu, -1.1 * curv[0] + mu_floor * 1e3)
+                            continue
                     mu = max(4.0 * mu, mu_floor * 1e3)
                     continue
                 p = -fac.solve(gn)
                 big = float(np.abs(p).max())
-                if big > max_step:
-                    p *= max_step / big
+                if big > radius:
+                    p *= radius / big
+                if curv is not None and curv[0] < 0:
+                    # the hard case of a trust region: along the direction of
+                    # negative curvature too, downhill, half the trust radius
+                    v = curv[1]
+                    p = p + (-1.0 if float(gn @ v) > 0 else 1.0) * 0.5 * radius * v / float(np.abs(v).max())
                 pred = -(gn @ p + 0.5 * p @ (H @ p))
                 pt = torch.as_tensor(p.reshape(shape), dtype=dt, device=dev)
                 e1, g1 = evaluate(q + pt)
+                tracker.evals += 1
                 f1 = float(e1)
                 finite = math.isfinite(f1) and bool(torch.isfinite(g1).all())
                 noise = 100 * eps * (abs(e0) + 1.0)
@@ -92,11 +105,14 @@ def newton(model, q0, *, gtol: float, max_iter: int, time_limit: float | None, c
                     accepted = True
                     ratio = (e0 - f1) / pred if pred > noise else 1.0
                     q, e, g = q + pt, e1, g1
-                    if ratio > 0.5 and big <= max_step:
+                    if ratio > 0.5:
                         mu = 0.0 if mu <= mu_floor * 1e3 else mu / 8.0
+                        radius = min(2.0 * radius, max_step)
+                    tracker.evals -= 1  # counted again by record
                     tracker.record(q, e, g)  # raises _Converged below gtol
                     break
                 mu = max(4.0 * mu, mu_floor * 1e3)
+                radius /= 4.0
             history.append(tracker.best_e)
             if callback is not None:
                 callback(IterationInfo(it, tracker.best_e, float(grad_rms(tracker.best_g)), time.perf_counter() - t0,
@@ -116,3 +132,14 @@ def newton(model, q0, *, gtol: float, max_iter: int, time_limit: float | None, c
                   hit_max_iter=it >= max_iter)
     res._assembler = asm
     return res
+
+
+def _lowest(H, Hd):
+    """The lowest eigenvalue of H and its unit eigenvector (float, (N,))."""
+    if Hd is not None and H.shape[0] <= 1500:
+        w, V = np.linalg.eigh(Hd)
+        return float(w[0]), V[:, 0]
+    from scipy.sparse.linalg import eigsh
+
+    w, V = eigsh(H, k=1, which="SA", tol=1e-6, maxiter=max(1000, 20 * H.shape[0]))
+    return float(w[0]), V[:, 0]

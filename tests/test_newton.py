@@ -1,0 +1,224 @@
+"""The Newton solver's pieces (sparse Hessian, factorisation, certificate,
+escape, auto) against dense references and known answers."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import torchbundle as tb
+import torchbundle.solvers.dispatch as minimize_module
+from torchbundle.solvers.certify import certify
+from torchbundle.solvers.hessian import Factor, HessianAssembler, distance2_colouring, filament_graph
+
+PI2 = math.pi ** 2
+
+
+def rod(n, load, boundary, B=1.0, L=1.0):
+    lat = tb.CartesianLattice(1, 1, n, L)
+    return tb.Model(lat, [tb.Bending(B, B), tb.AxialLoad(load)], boundary=boundary)
+
+
+def first_mode(model, amplitude=0.01):
+    n = model.lattice.n
+    s = (torch.arange(n, dtype=torch.float64) + 0.5) / n
+    q = torch.zeros(model.state_shape, dtype=torch.float64)
+    q[0, 0] = amplitude * math.pi * torch.cos(math.pi * s)
+    return q
+
+
+def bundle(kind="axisymmetric", n=3, dtype=torch.float64):
+    if kind == "axisymmetric":
+        lat = tb.AxisymmetricLattice(3, 8, n, 1.4)
+        loads = [tb.AxialLoad(0.3), tb.RadialPinchLoad(0.05)]
+    elif kind == "cartesian":
+        lat = tb.CartesianLattice(4, 4, n, 1.4)
+        loads = [tb.AxialLoad(0.3), tb.PinchLoad(0.05, 0.0)]
+    else:
+        rng = np.random.default_rng(0)
+        pts = np.concatenate([[[0.0, 0.0]], 0.5 * np.c_[np.cos(np.arange(5) * 1.26), np.sin(np.arange(5) * 1.26)],
+                              np.c_[np.cos(np.arange(8) * 0.785), np.sin(np.arange(8) * 0.785)]])
+        pts[1:] += 0.02 * rng.standard_normal(pts[1:].shape)
+        lat = tb.TriangulatedLattice(pts, n, 1.4)
+        loads = [tb.AxialLoad(0.3), tb.RadialPinchLoad(0.05)]
+    terms = [tb.Bending(0.01, 0.1), tb.Springs(0.07), tb.NonOverlap(1e-3, 4.0)] + loads
+    return tb.Model(lat, terms, boundary=[tb.Clamped(100.0), tb.Pinned(100.0)], dtype=dtype)
+
+
+@pytest.mark.parametrize("kind", ["axisymmetric", "cartesian", "triangulated"])
+def test_sparse_hessian_equals_the_dense_hessian(kind):
+    model = bundle(kind)
+    q = model.initial_state(3, amplitude=0.2)
+    asm = HessianAssembler(model)
+    H = asm.assemble(q).toarray()
+    ref = tb.stability.HessianOperator(model, q).dense().numpy()
+    assert not asm.dense  # the lattice's pattern held, no dense fallback
+    if kind != "triangulated":  # 14 points: every pair is within two steps
+        assert asm.num_products < model.lattice.num_filaments * 2 * model.lattice.n
+    np.testing.assert_allclose(H, ref, atol=1e-10 * np.abs(ref).max())
+
+
+def test_colouring_is_distance_two():
+    lat = tb.AxisymmetricLattice(5, 15, 3, 1.4)
+    adj = filament_graph(lat)
+    colour = distance2_colouring(adj)
+    for f in range(lat.num_filaments):
+        closed = adj[f] | {f}
+        for g in closed:
+            for h in adj[g] | {g}:
+                assert h == f or colour[h] != colour[f]
+
+
+class FarCoupling(tb.EnergyTerm):
+    """Couples the first and the last filament, which are not lattice neighbours."""
+    name = "far"
+
+    def __init__(self, c=1.0):
+        super().__init__()
+        self.coefficient("c", c, nonnegative=True)
+
+    def energy(self, geom):
+        d = geom.x[..., 0, :, :] - geom.x[..., -1, :, :]
+        return self.c * (d ** 2).sum((-1, -2)) ** 2
+
+
+def test_a_term_beyond_the_pattern_falls_back_to_the_dense_hessian():
+    base = bundle("cartesian", n=3)
+    model = tb.Model(base.lattice, list(base.terms) + [FarCoupling(0.5)])
+    q = model.initial_state(1, amplitude=0.2)
+    asm = HessianAssembler(model)
+    H = asm.assemble(q).toarray()
+    ref = tb.stability.HessianOperator(model, q).dense().numpy()
+    assert asm.dense
+    np.testing.assert_allclose(H, ref, atol=1e-10 * np.abs(ref).max())
+
+
+def test_factor_reports_positive_definiteness_dense_and_sparse():
+    import scipy.sparse as sp
+    A = sp.diags([[2.0, 3.0, -1.0, 4.0]], [0]).tocsr()
+    for limit in (4000, 0):
+        assert not Factor(A, dense_limit=limit).pd
+        f = Factor(A, 1.5, dense_limit=limit)
+        assert f.pd
+        np.testing.assert_allclose(f.solve(np.ones(4)), 1 / np.array([3.5, 4.5, 0.5, 5.5]))
+
+
+def test_newton_finishes_a_stiff_penalty_scene_that_lbfgs_cannot():
+    """Clamped(1e4) + Pinned(1e4) at 1.1 clamped-clamped loads: L-BFGS stalls far above 1e-9."""
+    B, L, n = 0.7, 2.3, 24
+    model = rod(n, 1.1 * 4 * PI2 * B / L ** 2, [tb.Clamped(1e4), tb.Pinned(1e4)], B=B, L=L)
+    q0 = model.initial_state(0)
+    lb = tb.minimize(model, q0, method="lbfgs", gtol=1e-9, max_iter=400, certify=False)
+    assert not bool(lb.converged)
+    res = tb.minimize(model, q0, method="newton", gtol=1e-9)
+    assert bool(res.converged) and bool(res.stable), res.message
+    assert float(res.grad_rms) <= 1e-9
+    assert int(res.iterations) < 40
+    shortening = (L - model.positions(res.q)[0, -1, 0].item()) / L
+    assert shortening > 1e-3  # buckled, not the straight saddle
+
+
+def test_certificate_matches_the_dense_lowest_eigenvalue():
+    model = bundle("axisymmetric")
+    res = tb.minimize(model, model.initial_state(0), method="newton", gtol=1e-9)
+    ref = torch.linalg.eigvalsh(tb.stability.HessianOperator(model, res.q).dense())[0].item()
+    assert res.min_eigenvalue.item() == pytest.approx(ref, rel=1e-6)
+    assert bool(res.stable) and res.status == "converged"
+
+
+def test_certificate_at_the_straight_column_above_euler_is_a_saddle():
+    """q = 0 is an equilibrium at any load; above P_cr its lowest eigenvalue is
+    (P_cr - P) r < 0 to O(1/n^2): converged, not stable, status 'saddle'."""
+    n = 16
+    model = rod(n, 1.5 * PI2, tb.Pinned(1e4))
+    q0 = model.reference_state()
+    res = tb.minimize(model, q0, method="lbfgs", gtol=1e-8, escape=False)
+    assert bool(res.converged)
+    assert res.stable is not None and not bool(res.stable)
+    assert res.status == "saddle"
+    r = model.lattice.r
+    assert res.min_eigenvalue.item() == pytest.approx((PI2 - 1.5 * PI2) * r, rel=0.02)
+    assert "saddle" in res.message
+
+
+def test_escape_leaves_the_saddle_for_the_elastica():
+    from test_solve import elastica_shortening
+    n = 32
+    model = rod(n, 1.5 * PI2, tb.Pinned(1e4))
+    res = tb.minimize(model, model.reference_state(), method="newton", gtol=1e-8)
+    assert res.status == "converged" and bool(res.stable)
+    assert res.stages[:3] == ["newton", "certify", "escape"]
+    shortening = 1.0 - model.positions(res.q)[0, -1, 0].item()
+    assert shortening == pytest.approx(elastica_shortening(1.5), rel=0.02)
+
+
+def test_pinned_column_at_four_euler_loads_from_the_first_mode_ends_stable():
+    """At 4 P_cr the first-mode shape is a saddle of this twist-free model (two
+    negative eigenvalues, out of plane and in plane); L-BFGS stops on it, the
+    certificate says so, and the escape ends on a certified minimum."""
+    model = rod(32, 4 * PI2, tb.Pinned())
+    q0 = first_mode(model)
+    stuck = tb.minimize(model, q0, method="lbfgs", gtol=1e-7, escape=False)
+    assert stuck.status == "saddle"
+    res = tb.minimize(model, q0, method="lbfgs", gtol=1e-7)
+    assert res.status == "converged" and bool(res.stable)
+    assert res.energy.item() < stuck.energy.item()
+    dense = torch.linalg.eigvalsh(tb.stability.HessianOperator(model, res.q).dense())[0].item()
+    assert dense > -1e-6
+
+
+def test_auto_plan_rules():
+    filament = rod(64, 1.0, tb.Pinned())
+    assert minimize_module.auto_plan(filament, 1e-8) == [("newton", 1e-8)]
+    big = tb.Model(tb.AxisymmetricLattice(5, 15, 12, 1.4), [tb.Bending(0.01, 0.1), tb.Springs(0.07)])
+    assert minimize_module.auto_plan(big, 1e-8) == [("lbfgs", 1e-5), ("newton", 1e-8)]
+    assert minimize_module.auto_plan(big, 1e-4) == [("lbfgs", 1e-4), ("newton", 1e-4)]
+    res = tb.minimize(filament, filament.initial_state(0), gtol=1e-8)
+    assert res.method == "auto" and res.stages[0] == "newton"
+
+
+def test_auto_on_a_bundle_polishes_lbfgs_with_newton(monkeypatch):
+    monkeypatch.setattr(minimize_module, "NEWTON_WORK", 0)  # force the two-stage plan on a small bundle
+    model = bundle("axisymmetric")
+    res = tb.minimize(model, model.initial_state(0), gtol=1e-10)
+    assert res.stages[:2] == ["lbfgs", "newton"] and res.stages[-1] == "certify"
+    assert bool(res.converged) and float(res.grad_rms) <= 1e-10 and bool(res.stable)
+
+
+def test_newton_float32_reaches_the_float64_minimum():
+    m64 = bundle("axisymmetric")
+    r64 = tb.minimize(m64, m64.initial_state(0), method="newton", gtol=1e-10)
+    m32 = bundle("axisymmetric", dtype=torch.float32)
+    r32 = tb.minimize(m32, m64.initial_state(0).float(), method="newton", gtol=3e-6, certify=False)
+    x64 = m64.positions(r64.q)
+    x32 = m32.positions(r32.q).double()
+    assert (x64 - x32).abs().max().item() < 1e-4, r32.message
+
+
+def test_newton_batch_equals_loop():
+    model = rod(12, torch.tensor([1.2, 1.5]) * PI2, tb.Pinned(1e3))
+    q0 = model.initial_state([0, 1])
+    res = tb.minimize(model, q0, method="newton", gtol=1e-9)
+    assert res.status == ["converged", "converged"]
+    for s in range(2):
+        one = tb.minimize(model.select(s), q0[s], method="newton", gtol=1e-9)
+        torch.testing.assert_close(res.q[s], one.q, atol=1e-7, rtol=0)
+
+
+def test_minimize_accepts_numpy_scalars_any_layout_and_refuses_bad_types():
+    model = rod(8, 0.5 * PI2, tb.Pinned())
+    q0 = model.initial_state(0)
+    perm = q0.permute(2, 1, 0).contiguous().permute(2, 1, 0)  # same values, permuted strides
+    assert not perm.is_contiguous()
+    r = tb.minimize(model, perm, method="lbfgs", gtol=np.float32(1e-6), max_iter=np.int64(500))
+    assert bool(r.converged)
+    r = tb.minimize(model, np.asfortranarray(q0.numpy()), method="lbfgs", gtol=1e-6)
+    assert bool(r.converged)
+    with pytest.raises(TypeError, match="gtol must be a number"):
+        tb.minimize(model, q0, gtol=True)
+    with pytest.raises(TypeError, match="certify must be True or False"):
+        tb.minimize(model, q0, certify="yes")
+    with pytest.raises(ValueError, match="empty batch"):
+        tb.minimize(model, q0[None][:0])
+    with pytest.raises(ValueError, match="method must be one of"):
+        tb.minimize(model, q0, method="bfgs")
