@@ -185,7 +185,7 @@ def test_bad_seeds(seed, err, match):
 
 # -- solver arguments --------------------------------------------------------------------
 @pytest.mark.parametrize("kw, err, match", [
-    (dict(method="newton"), ValueError, r"method must be one of \('lbfgs', 'scipy', 'batched'\), got 'newton'"),
+    (dict(method="bfgs"), ValueError, r"method must be one of \('auto', 'newton', 'lbfgs', 'scipy', 'batched'\), got 'bfgs'"),
     (dict(gtol=-1.0), ValueError, "gtol must be a positive number, got -1.0"),
     (dict(gtol=float("nan")), ValueError, "gtol must be a positive number"),
     (dict(max_iter=0), ValueError, "max_iter must be a positive integer, got 0"),
@@ -263,7 +263,7 @@ def test_bad_override_type_or_unknown_key(override, match):
     (["loads.np=-inf"], ValueError, r"force \(N_p\) must be finite"),
     (["material.k=-1"], ValueError, r"k must be >= 0 \(a stiffness or penalty\)"),
     (["material.c2=nan"], ValueError, "c2 must be finite"),
-    (["solver.method=newton"], ValueError, "method must be one of"),
+    (["solver.method=bfgs"], ValueError, "method must be one of"),
     (["solver.gtol=-1"], ValueError, "gtol must be a positive number"),
     (["solver.max_iter=0"], ValueError, "max_iter must be a positive integer"),
     (["solver.time_limit=-5"], ValueError, "time_limit must be positive seconds"),

@@ -40,7 +40,8 @@ class Step:
     (lists for a batch); eigenvalues: the ``eigs`` lowest Hessian eigenvalues
     (list, or list of lists), empty when ``eigs=0``; change: max node
     displacement from the previous step divided by L (per scene); jump: whether
-    that change was flagged as a jump; retries: escapes from an unstable state.
+    that change was flagged as a jump; retries: escapes from a saddle (per
+    scene); stable, status: the solver's certificate (:class:`~torchbundle.Result`).
     """
 
     load: float
@@ -55,14 +56,16 @@ class Step:
     eigenvalues: list
     change: object
     jump: object
-    retries: int = 0
+    retries: object = 0
     wall_time: float = 0.0
+    stable: object = None
+    status: object = None
 
     def summary(self) -> dict:
         """JSON-serialisable record (everything but q)."""
-        return {k: getattr(self, k) for k in ("load", "direction", "energy", "grad_rms", "converged", "label",
-                                              "alternating", "measures", "eigenvalues", "change", "jump", "retries",
-                                              "wall_time")}
+        return {k: getattr(self, k) for k in ("load", "direction", "energy", "grad_rms", "converged", "stable",
+                                              "status", "label", "alternating", "measures", "eigenvalues", "change",
+                                              "jump", "retries", "wall_time")}
 
 
 @dataclass
@@ -123,9 +126,9 @@ def _node_change(model: Model, q1: torch.Tensor, q0: torch.Tensor) -> torch.Tens
 
 
 def continuation(build: Callable[[float], Model], loads: Sequence[float], q0: torch.Tensor, *, down: bool = False,
-                 method: str = "lbfgs", gtol: float = 1e-5, max_iter: int = 10000, time_limit: float | None = None,
-                 eigs: int = 1, eig_method: str = "auto", escape: bool = True, escape_tol: float = 1e-6,
-                 kick: float = 0.05, jump: float = 0.1, hysteresis_tol: float = 0.01,
+                 method: str = "auto", gtol: float = 1e-5, max_iter: int = 10000, time_limit: float | None = None,
+                 eigs: int = 1, eig_method: str = "auto", escape: bool = True,
+                 jump: float = 0.1, hysteresis_tol: float = 0.01,
                  thresholds: Thresholds | None = None,
                  callback: Callable[[Step], None] | None = None) -> ContinuationResult:
     """Solve ``build(load)`` for each load in turn, each from the previous minimum.
@@ -143,13 +146,10 @@ def continuation(build: Callable[[float], Model], loads: Sequence[float], q0: to
         method, gtol, max_iter, time_limit: passed to :func:`~torchbundle.minimize`.
         eigs: how many lowest Hessian eigenvalues to record at each step (0: none).
         eig_method: ``method`` of :func:`~torchbundle.stability.lowest_eigenvalues`.
-        escape: when the lowest eigenvalue of a solved (single) state is
-            negative, the state is an unstable equilibrium: push it along the
-            eigenvector (largest angle ``kick`` radians) and solve again, at
-            most 3 times. Needs ``eigs >= 1``.
-        escape_tol: "negative" means below ``-escape_tol``: a buckled state
-            that can turn freely about the axis has a zero eigenvalue, which
-            a solve to ``gtol`` leaves at about ±1e-8.
+        escape: passed to :func:`~torchbundle.minimize`: a solved state that
+            its certificate finds to be a saddle is pushed along the negative
+            mode and solved again (every scene of a batch too). Each step
+            records ``stable`` and ``status``.
         jump: flag a step whose largest node displacement from the previous
             step exceeds ``jump · L``. Coarse load steps across a steep but
             continuous (supercritical) bifurcation are flagged too; a true
@@ -175,8 +175,7 @@ def continuation(build: Callable[[float], Model], loads: Sequence[float], q0: to
         raise TypeError(f"build must be a callable load -> Model, got {type(build).__name__}")
     if isinstance(eigs, bool) or not isinstance(eigs, int) or eigs < 0:
         raise ValueError(f"eigs must be a non-negative integer, got {eigs!r}")
-    for name, v in (("jump", jump), ("hysteresis_tol", hysteresis_tol), ("kick", kick),
-                    ("escape_tol", escape_tol)):
+    for name, v in (("jump", jump), ("hysteresis_tol", hysteresis_tol)):
         if not (isinstance(v, (int, float)) and v > 0):
             raise ValueError(f"{name} must be a positive number, got {v!r}")
     if not isinstance(q0, torch.Tensor):
@@ -193,19 +192,12 @@ def continuation(build: Callable[[float], Model], loads: Sequence[float], q0: to
             if not isinstance(model, Model):
                 raise TypeError(f"build(load) must return a torchbundle Model, got {type(model).__name__}")
             q = q.to(model.dtype)
-            res = minimize(model, q, method=method if not batched else "batched", gtol=gtol, max_iter=max_iter,
-                           time_limit=time_limit, on_nonfinite="return")
+            res = minimize(model, q, method=method, gtol=gtol, max_iter=max_iter, time_limit=time_limit,
+                           on_nonfinite="return", escape=escape)
             ev = lowest_eigenvalues(model, res.q, eigs, method=eig_method) if eigs else None
-            retries = 0
-            while escape and ev is not None and not batched and float(ev.values[0]) < -escape_tol and retries < 3:
-                mode = ev.vectors[0]
-                qk = res.q + kick * mode / mode.abs().max()
-                res2 = minimize(model, qk, method=method, gtol=gtol, max_iter=max_iter, time_limit=time_limit,
-                                on_nonfinite="return")
-                retries += 1
-                if float(res2.energy) < float(res.energy):
-                    res = res2
-                ev = lowest_eigenvalues(model, res.q, eigs, method=eig_method)
+            stages = res.stages if batched else [res.stages]
+            escapes = [list(st).count("escape") for st in stages]
+            retries = escapes if batched else escapes[0]
             cls = classify(model, res.q, thresholds)
             change = _node_change(model, res.q, prev) if prev is not None else torch.zeros(
                 res.q.shape[:-3], dtype=model.dtype)
@@ -216,7 +208,8 @@ def continuation(build: Callable[[float], Model], loads: Sequence[float], q0: to
                       alternating=cls.alternating if batched else cls.alternating[0],
                       measures=cls.measures if batched else cls.measures[0],
                       eigenvalues=_as_list(ev.values) if ev is not None else [], change=_as_list(change),
-                      jump=_as_list(flag), retries=retries, wall_time=time.perf_counter() - t0)
+                      jump=_as_list(flag), retries=retries, wall_time=time.perf_counter() - t0,
+                      stable=None if res.stable is None else _as_list(res.stable), status=res.status)
             if prev is not None and bool(flag.any()):
                 jumps.append((direction, steps[-1].load, load, float(change.max())))
             steps.append(st)

@@ -20,11 +20,18 @@ Two things keep the cost per step proportional to the work left:
   recursion reads each stored pair as a view instead of gathering a copy per
   scene; a scene that stores nothing in a step gets an empty pair
   (``rho = 0``), which the recursion passes through unchanged.
+
+The solver is written as jax-md writes its minimisers: a state
+(:class:`BatchedLBFGSState`), an ``init_fn`` that makes the first one from
+``q0`` and an ``apply_fn`` that advances every running scene by one
+iteration (:func:`lbfgs_fns`); :func:`batched_lbfgs` is the loop around them.
 """
 from __future__ import annotations
 
 import time
 from contextlib import contextmanager
+from dataclasses import dataclass, replace
+from typing import Callable
 
 import torch
 
@@ -107,6 +114,144 @@ def _two_loop(g, Sh, Yh, rho, ptr: int, gamma):
     return r.neg_()
 
 
+@dataclass
+class BatchedLBFGSState:
+    """Everything the batched L-BFGS carries from one iteration to the next.
+
+    ``x``, ``g`` (S, N); ``f`` (S,); ``status`` (S,) codes of :data:`STATUS`;
+    the curvature pairs ``Sh``, ``Yh`` (m, S, N) and ``rho`` (m, S) in a ring
+    whose next slot is ``ptr``; ``cnt`` pairs stored since a reset, ``gamma``
+    the initial inverse-Hessian scale; ``iters`` accepted steps, ``flat``
+    steps without real decrease, ``blocked`` non-finite trials since the last
+    decrease (all (S,)); ``evals`` model evaluations so far; ``it`` iterations;
+    ``moved`` the scenes that stepped in the last one."""
+
+    x: torch.Tensor
+    f: torch.Tensor
+    g: torch.Tensor
+    status: torch.Tensor
+    Sh: torch.Tensor
+    Yh: torch.Tensor
+    rho: torch.Tensor
+    ptr: int
+    cnt: torch.Tensor
+    gamma: torch.Tensor
+    iters: torch.Tensor
+    flat: torch.Tensor
+    blocked: torch.Tensor
+    evals: int
+    it: int = 0
+    moved: torch.Tensor | None = None  # (S,) the scenes that took a step in the last iteration
+
+
+def lbfgs_fns(fg_all: Callable, fg: Callable, *, gtol: float, history_size: int = 10, c1: float = 1e-4,
+              max_backtracks: int = 40, patience: int = 30, max_iter: int = 10000):
+    """``(init_fn, apply_fn)`` of the batched L-BFGS.
+
+    ``fg_all(x) -> (f, g)`` evaluates every scene at ``x`` (S, N);
+    ``fg(idx, xt, x_rest) -> (f, g)`` the scenes ``idx`` at ``xt`` (P, N).
+    ``init_fn(x0)`` returns the first :class:`BatchedLBFGSState`;
+    ``apply_fn(state)`` one iteration of every running scene: a two-loop
+    direction, an Armijo backtracking line search per scene (quadratic
+    interpolation kept in [0.1, 0.5] of the step), the curvature pair, and
+    the convergence, stall and iteration tests.
+    """
+
+    def init_fn(x0: torch.Tensor) -> BatchedLBFGSState:
+        S, N = x0.shape
+        dev, dt = x0.device, x0.dtype
+        x = x0.detach().clone()
+        f, g = fg_all(x)
+        finite = torch.isfinite(f) & torch.isfinite(g).all(1)
+        status = torch.zeros(S, dtype=torch.long, device=dev)
+        status[~finite] = 4
+        rms = torch.sqrt((g * g).mean(1))
+        status[finite & (rms <= gtol)] = 1
+        Sh = torch.zeros(history_size, S, N, dtype=dt, device=dev)
+        zeros = torch.zeros(S, dtype=torch.long, device=dev)
+        return BatchedLBFGSState(x=x, f=f, g=g, status=status, Sh=Sh, Yh=torch.zeros_like(Sh),
+                                 rho=torch.zeros(history_size, S, dtype=dt, device=dev), ptr=0, cnt=zeros.clone(),
+                                 gamma=torch.ones(S, dtype=dt, device=dev), iters=zeros.clone(), flat=zeros.clone(),
+                                 blocked=zeros.clone(), evals=1)
+
+    def apply_fn(st: BatchedLBFGSState) -> BatchedLBFGSState:
+        x, f, g, status = st.x, st.f, st.g, st.status.clone()
+        Sh, Yh, rho, cnt, gamma = st.Sh, st.Yh, st.rho.clone(), st.cnt.clone(), st.gamma
+        S = x.shape[0]
+        dt, dev = x.dtype, x.device
+        evals, ptr = st.evals, st.ptr
+        blocked = st.blocked.clone()
+        active = status == 0
+        tiny = torch.finfo(dt).tiny
+        # No curvature pair yet: a steepest-descent step of at most 0.1 rad.
+        gamma0 = torch.clamp(0.1 / g.abs().amax(1).clamp_min(tiny), max=1.0)
+        d = _two_loop(g, Sh, Yh, rho, ptr, torch.where(cnt > 0, gamma, gamma0))
+        gd = (g * d).sum(1)
+        bad = active & ~(gd < 0)
+        if bool(bad.any()):  # not a descent direction: restart from steepest descent
+            cnt[bad] = 0
+            rho[:, bad] = 0
+            d[bad] = -gamma0[bad, None] * g[bad]
+            gd = (g * d).sum(1)
+        alpha = torch.ones(S, dtype=dt, device=dev)
+        pending = active.clone()
+        x_new, f_new, g_new = x.clone(), f.clone(), g.clone()
+        for _ in range(max_backtracks):
+            pidx = torch.nonzero(pending).flatten()
+            a_p = alpha[pidx]
+            xt = x[pidx] + a_p[:, None] * d[pidx]
+            ft, gt = fg(pidx, xt, x_new)
+            evals += 1
+            fin = torch.isfinite(ft) & torch.isfinite(gt).all(1)
+            blocked[pidx] += (~fin).long()
+            f_p, gd_p = f[pidx], gd[pidx]
+            ok = fin & (ft <= f_p + c1 * a_p * gd_p)
+            acc = pidx[ok]
+            x_new[acc], f_new[acc], g_new[acc] = xt[ok], ft[ok], gt[ok]
+            pending[acc] = False
+            if bool(ok.all()):
+                break
+            # Quadratic interpolation of the backtrack, kept in [0.1, 0.5] of the step.
+            rej = ~ok
+            a_r, ft_r, fin_r, gd_r = a_p[rej], ft[rej], fin[rej], gd_p[rej]
+            denom = 2 * (ft_r - f_p[rej] - gd_r * a_r)
+            interp = -gd_r * a_r ** 2 / torch.where(denom > 0, denom, torch.ones_like(denom))
+            interp = torch.where(fin_r & (denom > 0), interp, 0.1 * a_r)
+            alpha[pidx[rej]] = torch.minimum(torch.maximum(interp, 0.1 * a_r), 0.5 * a_r)
+        moved = active & ~pending
+        failed = active & pending
+        # A failed line search resets the memory once; a failed steepest step ends the scene.
+        status[failed & (cnt == 0)] = 2
+        cnt[failed] = 0
+        rho[:, failed] = 0
+        s_ = x_new - x
+        y = g_new - g
+        sy = (s_ * y).sum(1)
+        yy = (y * y).sum(1)
+        store = moved & (sy > 1e-12 * torch.sqrt((s_ * s_).sum(1) * yy))
+        if bool(store.any()):
+            Sh[ptr] = s_
+            Yh[ptr] = y
+            rho[ptr] = torch.where(store, 1.0 / torch.where(store, sy, torch.ones_like(sy)), torch.zeros_like(sy))
+            ptr = (ptr + 1) % Sh.shape[0]
+            cnt = torch.where(store, torch.clamp(cnt + 1, max=Sh.shape[0]), cnt)
+            gamma = torch.where(store, sy / torch.where(store, yy, torch.ones_like(yy)), gamma)
+        # At the floor of the arithmetic the steps stop lowering the energy:
+        # a scene with no real decrease for `patience` steps has stalled.
+        progress = f - f_new > 1e-14 * f.abs().clamp_min(1.0)
+        flat = torch.where(moved & ~progress, st.flat + 1, torch.zeros_like(st.flat))
+        blocked = torch.where(moved & progress, torch.zeros_like(blocked), blocked)
+        status[(status == 0) & (flat >= patience)] = 2
+        iters = st.iters + moved.long()
+        rms = torch.sqrt((g_new * g_new).mean(1))
+        status[moved & (rms <= gtol)] = 1
+        status[(status == 0) & (iters >= max_iter)] = 3
+        return replace(st, x=x_new, f=f_new, g=g_new, status=status, rho=rho, ptr=ptr, cnt=cnt, gamma=gamma,
+                       iters=iters, flat=flat, blocked=blocked, evals=evals, it=st.it + 1, moved=moved)
+
+    return init_fn, apply_fn
+
+
 def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, history_size=10, callback=None,
                   on_nonfinite="raise", c1=1e-4, max_backtracks=40, patience=30, subset=None, chunk=None) -> Result:
     """Minimise each scene of ``q0`` (S, 2, F, n) independently. See :func:`torchbundle.minimize`.
@@ -124,7 +269,7 @@ def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, hist
     shape = q0.shape
     S = shape[0]
     N = q0[0].numel()
-    dev, dt = q0.device, q0.dtype
+    dev = q0.device
     if subset is None:
         subset = _sliceable(model)
     if chunk is None:
@@ -173,120 +318,43 @@ def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, hist
         e, g = fg_all(full)
         return e[idx], g[idx]
 
-    x = q0.detach().clone().reshape(S, N)
-    f, g = fg_all(x)
-    evals = 1
-    finite = torch.isfinite(f) & torch.isfinite(g).all(1)
-    status = torch.zeros(S, dtype=torch.long, device=dev)
-    status[~finite] = 4
-    rms = torch.sqrt((g * g).mean(1))
-    status[finite & (rms <= gtol)] = 1
-    m = history_size
-    Sh = torch.zeros(m, S, N, dtype=dt, device=dev)
-    Yh = torch.zeros_like(Sh)
-    rho = torch.zeros(m, S, dtype=dt, device=dev)
-    ptr = 0  # shared ring position of the next pair
-    cnt = torch.zeros(S, dtype=torch.long, device=dev)  # pairs stored since the last reset
-    gamma = torch.ones(S, dtype=dt, device=dev)  # s·y / y·y of each scene's newest pair
-    iters = torch.zeros(S, dtype=torch.long, device=dev)
-    flat = torch.zeros(S, dtype=torch.long, device=dev)
-    blocked = torch.zeros(S, dtype=torch.long, device=dev)  # non-finite trials since the last real decrease
-    history = [[v] for v in f.tolist()]
-    tiny = torch.finfo(dt).tiny
-    it = 0
+    init_fn, apply_fn = lbfgs_fns(fg_all, fg, gtol=gtol, history_size=history_size, c1=c1,
+                                  max_backtracks=max_backtracks, patience=patience, max_iter=max_iter)
+    st = init_fn(q0.detach().reshape(S, N))
+    history = [[v] for v in st.f.tolist()]
     interrupted = None
     try:
-        while it < max_iter:
-            active = status == 0
+        while st.it < max_iter:
+            active = st.status == 0
             if not bool(active.any()):
                 break
             if time_limit is not None and time.perf_counter() - t0 > time_limit:
-                status[active] = 5
+                st.status[active] = 5
                 break
-            it += 1
-            # No curvature pair yet: a steepest-descent step of at most 0.1 rad.
-            gamma0 = torch.clamp(0.1 / g.abs().amax(1).clamp_min(tiny), max=1.0)
-            d = _two_loop(g, Sh, Yh, rho, ptr, torch.where(cnt > 0, gamma, gamma0))
-            gd = (g * d).sum(1)
-            bad = active & ~(gd < 0)
-            if bool(bad.any()):  # not a descent direction: restart from steepest descent
-                cnt[bad] = 0
-                rho[:, bad] = 0
-                d[bad] = -gamma0[bad, None] * g[bad]
-                gd = (g * d).sum(1)
-            alpha = torch.ones(S, dtype=dt, device=dev)
-            pending = active.clone()
-            x_new, f_new, g_new = x.clone(), f.clone(), g.clone()
-            for _ in range(max_backtracks):
-                pidx = torch.nonzero(pending).flatten()
-                a_p = alpha[pidx]
-                xt = x[pidx] + a_p[:, None] * d[pidx]
-                ft, gt = fg(pidx, xt, x_new)
-                evals += 1
-                fin = torch.isfinite(ft) & torch.isfinite(gt).all(1)
-                blocked[pidx] += (~fin).long()
-                f_p, gd_p = f[pidx], gd[pidx]
-                ok = fin & (ft <= f_p + c1 * a_p * gd_p)
-                acc = pidx[ok]
-                x_new[acc], f_new[acc], g_new[acc] = xt[ok], ft[ok], gt[ok]
-                pending[acc] = False
-                if bool(ok.all()):
-                    break
-                # Quadratic interpolation of the backtrack, kept in [0.1, 0.5] of the step.
-                rej = ~ok
-                a_r, ft_r, fin_r, gd_r = a_p[rej], ft[rej], fin[rej], gd_p[rej]
-                denom = 2 * (ft_r - f_p[rej] - gd_r * a_r)
-                interp = -gd_r * a_r ** 2 / torch.where(denom > 0, denom, torch.ones_like(denom))
-                interp = torch.where(fin_r & (denom > 0), interp, 0.1 * a_r)
-                alpha[pidx[rej]] = torch.minimum(torch.maximum(interp, 0.1 * a_r), 0.5 * a_r)
-            moved = active & ~pending
-            failed = active & pending
-            # A failed line search resets the memory once; a failed steepest step ends the scene.
-            status[failed & (cnt == 0)] = 2
-            cnt[failed] = 0
-            rho[:, failed] = 0
-            s = x_new - x
-            y = g_new - g
-            sy = (s * y).sum(1)
-            yy = (y * y).sum(1)
-            store = moved & (sy > 1e-12 * torch.sqrt((s * s).sum(1) * yy))
-            if bool(store.any()):
-                Sh[ptr] = s
-                Yh[ptr] = y
-                rho[ptr] = torch.where(store, 1.0 / torch.where(store, sy, torch.ones_like(sy)), torch.zeros_like(sy))
-                ptr = (ptr + 1) % m
-                cnt = torch.where(store, torch.clamp(cnt + 1, max=m), cnt)
-                gamma = torch.where(store, sy / torch.where(store, yy, torch.ones_like(yy)), gamma)
-            # At the floor of the arithmetic the steps stop lowering the energy:
-            # a scene with no real decrease for `patience` steps has stalled.
-            progress = f - f_new > 1e-14 * f.abs().clamp_min(1.0)
-            flat = torch.where(moved & ~progress, flat + 1, torch.zeros_like(flat))
-            blocked = torch.where(moved & progress, torch.zeros_like(blocked), blocked)
-            status[(status == 0) & (flat >= patience)] = 2
-            x, f, g = x_new, f_new, g_new
-            iters += moved.long()
-            rms = torch.sqrt((g * g).mean(1))
-            status[moved & (rms <= gtol)] = 1
-            status[(status == 0) & (iters >= max_iter)] = 3
-            f_list = f.tolist()
-            for sidx in torch.nonzero(moved).flatten().tolist():
+            st = apply_fn(st)
+            f_list = st.f.tolist()
+            for sidx in torch.nonzero(st.moved).flatten().tolist():
                 history[sidx].append(f_list[sidx])
             if callback is not None:
-                callback(IterationInfo(it, f.detach().clone(), rms.detach().clone(), time.perf_counter() - t0, evals))
+                rms = torch.sqrt((st.g * st.g).mean(1))
+                callback(IterationInfo(st.it, st.f.detach().clone(), rms.detach().clone(), time.perf_counter() - t0,
+                                       st.evals))
     except KeyboardInterrupt as exc:
         # Ctrl-C stops the solve (and a sweep around it); the last accepted
         # state of every scene rides along on the exception as exc.result.
         interrupted = exc
-        status[status == 0] = 7
+        st.status[st.status == 0] = 7
+    status = st.status
     status[status == 0] = 3
-    status[(status == 2) & (blocked > 0)] = 6
-    q = x.reshape(shape)
+    status[(status == 2) & (st.blocked > 0)] = 6
+    q = st.x.reshape(shape)
+    rms = torch.sqrt((st.g * st.g).mean(1))
     with torch.no_grad():
         energies = {k: v.detach().expand(S).clone() for k, v in model.energies(q).items()}
     counts = {STATUS[k]: int((status == k).sum()) for k in STATUS if int((status == k).sum())}
     message = "; ".join(f"{v}/{S} {k}" for k, v in counts.items())
-    res = Result(q=q, energy=f.detach(), energies=energies, grad_rms=rms.detach(), converged=status == 1,
-                 iterations=iters, evaluations=evals, wall_time=time.perf_counter() - t0, message=message,
+    res = Result(q=q, energy=st.f.detach(), energies=energies, grad_rms=rms.detach(), converged=status == 1,
+                 iterations=st.iters, evaluations=st.evals, wall_time=time.perf_counter() - t0, message=message,
                  method="batched", history=history)
     res.reasons = [STATUS[int(v)] for v in status]  # why each scene stopped
     if interrupted is not None:

@@ -139,8 +139,11 @@ def _scipy_batch(model, q0, **kw):
     batched = model.batch_size() is not None
     results = []
     try:
+        limit = kw.get("time_limit")
         for s in range(S):
-            results.append(_scipy(model.select(s) if batched else model, q0[s], **kw))
+            # time_limit bounds the whole batch: each scene gets what is left
+            left = None if limit is None else max(limit - (time.perf_counter() - t0), 1e-3)
+            results.append(_scipy(model.select(s) if batched else model, q0[s], **{**kw, "time_limit": left}))
     except KeyboardInterrupt as exc:
         if getattr(exc, "result", None) is not None:
             done = results + [exc.result]
