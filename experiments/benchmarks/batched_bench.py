@@ -33,13 +33,15 @@ def main(quick: bool = False) -> dict:
     for S in sizes:
         model, q0 = bundle(S)
         t = time.perf_counter()
-        res = tb.minimize(model, q0, method="batched", gtol=GTOL, max_iter=5000, on_nonfinite="return")
+        res = tb.minimize(model, q0, method="batched", gtol=GTOL, max_iter=5000, on_nonfinite="return",
+                         certify=False)
         t_batch = time.perf_counter() - t
         t = time.perf_counter()
         old = batched_v0(model, q0, gtol=GTOL, max_iter=5000, on_nonfinite="return")
         t_old = time.perf_counter() - t
         t = time.perf_counter()
-        seq = [tb.minimize(model.select(s), q0[s], method="lbfgs", gtol=GTOL, max_iter=5000, on_nonfinite="return")
+        seq = [tb.minimize(model.select(s), q0[s], method="lbfgs", gtol=GTOL, max_iter=5000, on_nonfinite="return",
+                           certify=False)
                for s in range(S)]
         t_seq = time.perf_counter() - t
         # The same batch on a compiled model (the whole batch every step: one graph).
@@ -49,14 +51,15 @@ def main(quick: bool = False) -> dict:
         compiled.energy_and_grad(q0)
         t_compile = time.perf_counter() - t
         t = time.perf_counter()
-        res_c = tb.minimize(compiled, q0, method="batched", gtol=GTOL, max_iter=5000, on_nonfinite="return")
+        res_c = tb.minimize(compiled, q0, method="batched", gtol=GTOL, max_iter=5000, on_nonfinite="return",
+                         certify=False)
         t_comp = time.perf_counter() - t
         # S sequential solves on the compiled model's per-scene copies (Model.select
         # copies reuse the graph of the same shape: no compile after the first).
         compiled.select(0).energy_and_grad(q0[0])
         t = time.perf_counter()
         seq_c = [tb.minimize(compiled.select(s), q0[s], method="lbfgs", gtol=GTOL, max_iter=5000,
-                             on_nonfinite="return") for s in range(S)]
+                             on_nonfinite="return", certify=False) for s in range(S)]
         t_seq_c = time.perf_counter() - t
         e_seq = torch.stack([r.energy for r in seq])
         same = ((res.energy - e_seq).abs() <= 1e-6 * e_seq.abs()).float().mean().item()

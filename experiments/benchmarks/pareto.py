@@ -3,9 +3,9 @@
 (a) Solvers × dtype × compiled/eager × gtol on one scene, all from the same
 start: the axisymmetric 3×8×20 bundle (L = 6, B = 1/10, K = 0.01, Nx = 0.3,
 Np = 0.05, clamped + pinned), a moderate load that stays in one basin. The
-error is against a reference solved by trust-krylov to the tightest gradient
-RMS it reaches in float64 (reported): the energy error relative to |E_ref|
-and the largest node-position error.
+error is against a reference solved by Newton to gradient RMS 1e-10 in
+float64, with its certificate (reported): the energy error relative to
+|E_ref| and the largest node-position error.
 
 (b) Discretisation error against n for the single pinned filament at
 1.1·P_cr: end shortening against the elliptic-integral elastica.
@@ -53,13 +53,14 @@ def main(quick: bool = False) -> dict:
     ref_model = scene()
     q0 = ref_model.initial_state(0)
     t = time.perf_counter()
-    ref = newton_krylov(ref_model, q0, gtol=1e-10, maxiter=500)
+    ref = tb.minimize(ref_model, q0, method="newton", gtol=1e-10)  # certified (status), not wherever it stopped
     ref_wall = time.perf_counter() - t
-    q_ref = torch.as_tensor(ref["q"])
+    q_ref = ref.q
     e_ref = float(ref_model.energy(q_ref))
     with torch.no_grad():
         x_ref = ref_model.positions(q_ref)
-    reference = dict(solver="trust-krylov", gtol_asked=1e-10, grad_rms=ref["grad_rms"], energy=e_ref, wall_s=ref_wall)
+    reference = dict(solver="newton", gtol_asked=1e-10, grad_rms=float(ref.grad_rms), status=ref.status,
+                     min_eigenvalue=float(ref.min_eigenvalue), energy=e_ref, wall_s=ref_wall)
 
     gtols = (1e-3, 1e-5) if quick else (1e-3, 1e-4, 1e-5, 1e-6, 1e-7)
     models = {"float64": scene(), "float32": scene(torch.float32)}
@@ -68,13 +69,14 @@ def main(quick: bool = False) -> dict:
     for k, m in compiled.items():  # compile once, outside the timings: every solver's shapes
         t = time.perf_counter()
         for method in ("lbfgs", "scipy", "batched"):  # scipy: the unbatched energy_and_grad graph
-            tb.minimize(m, q0.to(m.dtype), method=method, max_iter=2, on_nonfinite="return")
+            tb.minimize(m, q0.to(m.dtype), method=method, max_iter=2, on_nonfinite="return", certify=False)
         compile_s[k] = time.perf_counter() - t
 
-    def tb_solver(model, method, gtol):
+    def tb_solver(model, method, gtol, certify=False):
+        # L-BFGS rows as before (no certificate); Newton and auto rows as a user gets them
         def fn():
             r = tb.minimize(model, q0.to(model.dtype), method=method, gtol=gtol, max_iter=20000,
-                            on_nonfinite="return")
+                            on_nonfinite="return", certify=certify)
             return r.q, dict(converged=bool(r.converged), evaluations=r.evaluations,
                              grad_rms=float(r.grad_rms))
         return fn
@@ -94,11 +96,14 @@ def main(quick: bool = False) -> dict:
                    ("SciPy L-BFGS-B", "float64", "compiled", tb_solver(compiled["float64"], "scipy", gtol)),
                    ("batched L-BFGS", "float64", "eager", tb_solver(models["float64"], "batched", gtol)),
                    ("batched L-BFGS", "float64", "compiled", tb_solver(compiled["float64"], "batched", gtol)),
-                   ("trust-krylov", "float64", "eager", tk(gtol))]
+                   ("trust-krylov", "float64", "eager", tk(gtol)),
+                   ("Newton", "float64", "eager", tb_solver(models["float64"], "newton", gtol)),
+                   ("auto (certified)", "float64", "eager", tb_solver(models["float64"], "auto", gtol, True))]
         if gtol >= 1e-5:  # float32 gradients bottom out near 1e-5 here
             configs += [("torch L-BFGS", "float32", "eager", tb_solver(models["float32"], "lbfgs", gtol)),
                         ("torch L-BFGS", "float32", "compiled", tb_solver(compiled["float32"], "lbfgs", gtol)),
-                        ("batched L-BFGS", "float32", "eager", tb_solver(models["float32"], "batched", gtol))]
+                        ("batched L-BFGS", "float32", "eager", tb_solver(models["float32"], "batched", gtol)),
+                        ("Newton", "float32", "eager", tb_solver(models["float32"], "newton", gtol))]
         for solver, dtype, mode, fn in configs:
             r = run_one(f"{solver} {dtype} {mode}", fn, ref_model, e_ref, x_ref)
             r.update(solver=solver, dtype=dtype, mode=mode, gtol=gtol)

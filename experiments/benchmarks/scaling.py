@@ -50,7 +50,7 @@ def child(kind: str, size: str) -> dict:
         model.energy_and_grad(q)
         evals.append(time.perf_counter() - t)
     t = time.perf_counter()
-    res = tb.minimize(model, q if q.ndim == 4 else q[None], method="batched", max_iter=10, on_nonfinite="return")
+    res = tb.minimize(model, q if q.ndim == 4 else q[None], method="batched", max_iter=10, on_nonfinite="return", certify=False)
     solve = time.perf_counter() - t
     rss = peak_rss_mib()
     return dict(kind=kind, size=size, scenes=S, nodes=nodes, eval_s=min(evals), solve10_s=solve,

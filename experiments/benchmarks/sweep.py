@@ -90,8 +90,10 @@ def _batch(args) -> list[dict]:
         info = [dict(converged=r["converged"], grad_rms=r["grad_rms"], energy=r["energy"],
                      iterations=r["evaluations"]) for r in res]
     else:
+        # certify=False: the L-BFGS engine alone, as measured before the
+        # certificate existed (a certificate costs one Hessian assembly a scene)
         r = tb.minimize(model, q0, method="batched", gtol=GTOL, max_iter=20000,
-                        time_limit=max(deadline - time.time(), 1.0), on_nonfinite="return")
+                        time_limit=max(deadline - time.time(), 1.0), on_nonfinite="return", certify=False)
         q = r.q
         info = [dict(converged=bool(r.converged[i]), grad_rms=float(r.grad_rms[i]), energy=float(r.energy[i]),
                      iterations=int(r.iterations[i])) for i in range(len(scenes))]
