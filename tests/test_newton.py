@@ -222,3 +222,21 @@ def test_minimize_accepts_numpy_scalars_any_layout_and_refuses_bad_types():
         tb.minimize(model, q0[None][:0])
     with pytest.raises(ValueError, match="method must be one of"):
         tb.minimize(model, q0, method="bfgs")
+
+
+def test_auto_compiles_a_copy_only_when_the_compile_is_warm(monkeypatch, tmp_path):
+    import torchbundle.compiling as compiling
+    monkeypatch.setattr(minimize_module, "NEWTON_WORK", 0)  # the L-BFGS stage first
+    model = bundle("axisymmetric")
+    monkeypatch.setattr(compiling, "_marker", lambda m, shape, dtype, device: tmp_path / "marker")
+    assert not compiling.is_warm(model)
+    plan = minimize_module.auto_plan(model, 1e-6)
+    run_model, method = minimize_module._auto_model(model, plan)
+    assert run_model is model and method == "lbfgs"  # cold: eager torch L-BFGS
+    (tmp_path / "marker").touch()  # an earlier process compiled this structure and shape
+    assert compiling.is_warm(model)
+    seen = []
+    monkeypatch.setattr(compiling, "compile", lambda m: seen.append(m) or m)
+    run_model, method = minimize_module._auto_model(model, plan)
+    assert method == "scipy" and seen == [run_model] and run_model is not model
+    assert not tb.is_compiled(model)  # the caller's model is left eager

@@ -123,6 +123,13 @@ class _CompiledEnergy:
         fn = self.graphs.get(key)
         if fn is None:
             fn = self.graphs[key] = self._trace(model, q, bufs) or _DYNAMO
+            if fn is not _DYNAMO:
+                try:  # for is_warm in later processes
+                    path = _marker(model, q.shape, q.dtype, q.device)
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    path.touch()
+                except OSError:
+                    pass
         if fn is _DYNAMO:
             return self._dynamo_energy_and_grad(model, q)
         g, e = fn(q, *bufs)
@@ -182,6 +189,36 @@ class _CompiledEnergy:
     def __deepcopy__(self, memo):
         # the copy reads its own buffers at each call, so the traced graphs serve it too
         return _CompiledEnergy(dict(self.options), self.direct)
+
+
+def _marker(model: Model, shape, dtype, device):
+    """The file that records, in inductor's on-disk cache, that this model's
+    structure has been compiled for this state shape (so a new process finds
+    inductor's kernels there and compiles in seconds, not tens of seconds)."""
+    import hashlib
+    from pathlib import Path
+
+    from torch._inductor.runtime.cache_dir_utils import cache_dir
+
+    st = tuple((name, f"{t.__module__}.{t.__qualname__}", bufs, settings)
+               for name, t, bufs, settings in structure(model))
+    key = hashlib.sha1(repr((st, tuple(shape), str(dtype), torch.device(device).type,
+                             torch.__version__)).encode()).hexdigest()
+    return Path(cache_dir()) / "torchbundle" / key
+
+
+def is_warm(model: Model, shape=None) -> bool:
+    """Whether compiling ``model`` for states of ``shape`` (default: one scene)
+    is cheap now: a graph of its structure and shape is already in this
+    process, or an earlier process compiled it into inductor's on-disk cache."""
+    shape = tuple(model.state_shape if shape is None else shape)
+    st = structure(model)
+    if any(isinstance(k, tuple) and len(k) > 1 and k[0][0] == st and tuple(k[1]) == shape for k in _GRAPHS):
+        return True
+    try:
+        return _marker(model, shape, model.dtype, model.device).exists()
+    except Exception:  # noqa: BLE001  no cache directory: not warm
+        return False
 
 
 def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = True, mode: str | None = None,

@@ -176,6 +176,32 @@ def auto_plan(model: Model, gtol: float) -> list[tuple[str, float]]:
     return [("lbfgs", max(gtol, SWITCH_GTOL)), ("newton", gtol)]
 
 
+def _auto_model(model: Model, plan) -> tuple[Model, str]:
+    """The model and the L-BFGS method ``auto``'s first stage runs on.
+
+    A compiled evaluation of a bundle is 6-10x faster than an eager one
+    (experiments/benchmarks/README.md), but a cold compile costs tens of
+    seconds, more than an eager solve of a thesis scene. So ``auto``
+    compiles (a copy: the caller's model is left as it is) only when it is
+    cheap: the model is compiled already, or its structure and shape were
+    compiled before, in this process or into inductor's on-disk cache
+    (:func:`torchbundle.compiling.is_warm`). A compiled model runs SciPy's
+    L-BFGS-B, whose evaluations take the traced energy-and-gradient graph;
+    an eager one torch's L-BFGS."""
+    from ..compiling import compile as _compile
+    from ..compiling import is_compiled, is_warm
+
+    if plan[0][0] != "lbfgs":
+        return model, plan[0][0]
+    if is_compiled(model):
+        return model, "scipy"
+    if is_warm(model):
+        import copy
+
+        return _compile(copy.deepcopy(model)), "scipy"
+    return model, "lbfgs"
+
+
 def _run(model, q0, method, kw, coordinates) -> Result:
     if method == "newton":
         return newton(model, q0, **kw)
@@ -192,14 +218,17 @@ def _remaining(kw, t0):
     return max(kw["time_limit"] - (time.perf_counter() - t0), 1e-3)
 
 
-def _run_plan(model, q, plan, kw, opts, t0, stages) -> Result:
+def _run_plan(model, q, plan, kw, opts, t0, stages, auto=False) -> Result:
     res, evals, iters, history = None, 0, 0, []
     for i, (method, tol) in enumerate(plan):
         if res is not None and bool(res.converged) and float(res.grad_rms) <= tol:
             continue
         if res is not None and "time_limit" in res.message:
             break
-        r = _run(model, q, method, {**kw, "gtol": tol, "time_limit": _remaining(kw, t0)}, opts["coordinates"])
+        run_model = model
+        if auto and i == 0:
+            run_model, method = _auto_model(model, plan)
+        r = _run(run_model, q, method, {**kw, "gtol": tol, "time_limit": _remaining(kw, t0)}, opts["coordinates"])
         stages.append(method)
         evals += r.evaluations
         iters += int(r.iterations)
@@ -213,7 +242,7 @@ def _solve_one(model, q0, method, kw, opts) -> Result:
     t0 = time.perf_counter()
     plan = auto_plan(model, kw["gtol"]) if method == "auto" else [(method, kw["gtol"])]
     stages: list = []
-    res = _run_plan(model, q0, plan, kw, opts, t0, stages)
+    res = _run_plan(model, q0, plan, kw, opts, t0, stages, auto=method == "auto")
     res.stages = stages
     return _finish_one(model, res, method, kw, opts, t0, plan)
 
@@ -236,7 +265,7 @@ def _finish_one(model, res, method, kw, opts, t0, plan=None) -> Result:
             escapes += 1
             stages.append("escape")
             sub: list = []
-            r = _run_plan(model, q1, plan, kw, opts, t0, sub)
+            r = _run_plan(model, q1, plan, kw, opts, t0, sub, auto=method == "auto")
             stages += sub
             r.evaluations += res.evaluations
             r.iterations = r.iterations + res.iterations
