@@ -214,7 +214,7 @@ def test_minimize_accepts_numpy_scalars_any_layout_and_refuses_bad_types():
     assert bool(r.converged)
     r = tb.minimize(model, np.asfortranarray(q0.numpy()), method="lbfgs", gtol=1e-6)
     assert bool(r.converged)
-    with pytest.raises(TypeError, match="gtol must be a number"):
+    with pytest.raises(TypeError, match="gtol must be a number, got True"):
         tb.minimize(model, q0, gtol=True)
     with pytest.raises(TypeError, match="certify must be True or False"):
         tb.minimize(model, q0, certify="yes")

@@ -31,11 +31,15 @@ COORDINATES = ("edges", "joints")
 MAX_ESCAPES = 3
 
 
-def _number(name, v, *, integer=False):
-    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (numbers.Integral if integer else numbers.Real)):
-        kind = "an integer" if integer else "a number"
-        raise TypeError(f"{name} must be {kind}, got {v!r} ({type(v).__name__})")
-    return int(v) if integer else float(v)
+def _number(name, v, *, integer=False, what=None):
+    """``v`` as a float (an int with ``integer``); numpy scalars pass, bools do not."""
+    if integer:
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Integral):
+            raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        return int(v)
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real):
+        raise TypeError(f"{name} must be {what or 'a number'}, got {v!r}")
+    return float(v)
 
 
 def minimize(model: Model, q0, method: str = "auto", gtol: float = 1e-5, max_iter: int = 10000,
@@ -104,7 +108,7 @@ def minimize(model: Model, q0, method: str = "auto", gtol: float = 1e-5, max_ite
     if max_iter < 1:
         raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
     if time_limit is not None:
-        time_limit = _number("time_limit (seconds or None)", time_limit)
+        time_limit = _number("time_limit", time_limit, what="a number of seconds or None")
         if not time_limit > 0:
             raise ValueError(f"time_limit must be positive seconds or None, got {time_limit!r}")
     history_size = _number("history_size", history_size, integer=True)
