@@ -233,7 +233,7 @@ def test_cli_summary_carries_label_and_measures(tmp_path):
 
     from hydra import compose, initialize_config_dir
 
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
         cfg = compose(config_name="config", overrides=[

@@ -224,7 +224,7 @@ def test_bad_solver_model():
 def make_cfg(*overrides):
     from hydra import compose, initialize_config_dir
 
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
         return compose(config_name="config", overrides=list(overrides))
@@ -274,7 +274,7 @@ def test_bad_override_type_or_unknown_key(override, match):
 def test_bad_config_values_fail_before_solving_and_write_nothing(overrides, err, match, tmp_path):
     """Values of the right type but outside their range stop the run before
     the solve, with the library's message, and write no file."""
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     out = tmp_path / "run"
     with pytest.raises(err, match=match):
@@ -285,7 +285,7 @@ def test_bad_config_values_fail_before_solving_and_write_nothing(overrides, err,
 def test_bad_rerun_leaves_a_complete_run_intact(tmp_path):
     """A rerun with a bad value into a folder that holds a complete run fails
     without touching its files."""
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     tiny = ["lattice.l=1", "lattice.m=3", "lattice.n=4", "lattice.length=2", "loads.np=0", "solver.gtol=1e-3",
             "solver.time_limit=null", "render=off"]

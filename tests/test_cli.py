@@ -1,4 +1,4 @@
-"""The Hydra command line (torchbundle/cli.py, config.py, collect.py, conf/)."""
+"""The Hydra command line (torchbundle/app/: cli.py, config.py, collect.py; torchbundle/conf/)."""
 import csv
 import json
 import logging
@@ -15,11 +15,11 @@ from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 
 import torchbundle as tb
-from torchbundle import cli, collect
-from torchbundle.config import SolverConfig
+from torchbundle.app import cli, collect
+from torchbundle.app.config import SolverConfig
 
 ROOT = Path(__file__).resolve().parent.parent
-CONF = ROOT / "conf"
+CONF = ROOT / "torchbundle" / "conf"
 # A tiny scene: solves in well under a second.
 TINY = ["lattice.l=2", "lattice.m=4", "lattice.n=6", "lattice.length=4", "loads.nx=0.01", "loads.np=0.0",
         "solver.gtol=1e-4", "solver.time_limit=null", "solver.max_iter=2000"]
@@ -251,7 +251,7 @@ def solving_job(cfg, outdir):
 
 
 def with_terms(cfg, terms):
-    # As an experiment config would set them (conf/terms/ is a config group, so a
+    # As an experiment config would set them (conf/term_catalogue/ is a config group, so a
     # command-line "terms=[...]" override is read as a group choice).
     OmegaConf.update(cfg, "terms", terms, merge=False)
     return cfg
@@ -407,7 +407,7 @@ def test_multirun_sweep_collect_and_resume(tmp_path, launcher, monkeypatch, caps
 
 
 def test_scene_dirname():
-    from torchbundle.config import scene_dirname
+    from torchbundle.app.config import scene_dirname
 
     assert scene_dirname("loads.nx=0.4,lattice.n=6") == "loads.nx=0.4,lattice.n=6"
     assert scene_dirname("experiment=thesis/fig6_4") == "experiment=thesis_fig6_4"

@@ -38,7 +38,7 @@ def test_single_filament_path_across_the_euler_load():
     assert all(s.eigenvalues[0] > -1e-6 for s in up[2:])
     assert up[2].retries >= 1  # the straight start had to escape along the buckling mode
     # the pinned elastica's end shortening at P/P_cr_n (measured: 3% at n = 24, falling as O(1/n²))
-    from torchbundle.analysis.jobs import elastica_shortening
+    from torchbundle.app.jobs import elastica_shortening
 
     pcr_n = tb.stability.critical_load(column, 5, 15)
     for s, v in zip(up[2:], short[2:]):
@@ -87,14 +87,14 @@ def test_seed_consistency_on_a_column():
 def _cfg(*overrides):
     from hydra import compose, initialize_config_dir
 
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
         return compose(config_name="config", overrides=list(overrides))
 
 
 def test_euler_validation_job_tiny(tmp_path):
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     cfg = _cfg("experiment=analysis/euler_validation", f"outdir={tmp_path}", "params.ns=[8,16,32]",
                "params.c3_study=[1000.0,1.0e6]", "params.n_c3=16", "params.path_n=8",
@@ -109,7 +109,7 @@ def test_euler_validation_job_tiny(tmp_path):
 
 
 def test_breakthrough_and_phase_jobs_tiny(tmp_path):
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     small = ["lattice.l=2", "lattice.m=5", "lattice.length=4", "params.n=6", "params.max_iter=300",
              "params.time_limit=null", "material.b_int=1.0", "material.b_ext=10.0", "material.k=0.01",

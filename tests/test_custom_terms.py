@@ -204,10 +204,10 @@ def test_plugin_fixture(bundle_lattice, bundle_random_state):
 
 def test_custom_term_experiment_runs_end_to_end(tmp_path):
     """conf/experiment/custom_term.yaml places the user's ConfiningTube by
-    _target_ and the built-in Containment from conf/terms; cli.run solves it."""
+    _target_ and the built-in Containment from conf/term_catalogue; cli.run solves it."""
     from hydra import compose, initialize_config_dir
 
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
         cfg = compose(config_name="config", overrides=[
@@ -223,9 +223,9 @@ def test_custom_term_experiment_runs_end_to_end(tmp_path):
 
 
 @pytest.mark.parametrize("path", sorted((__import__("pathlib").Path(__file__).resolve().parent.parent
-                                         / "conf" / "terms").glob("*.yaml")), ids=lambda p: p.stem)
+                                         / "torchbundle" / "conf" / "term_catalogue").glob("*.yaml")), ids=lambda p: p.stem)
 def test_conf_terms_catalogue_instantiates(path):
-    """Every conf/terms snippet is a _target_ node that makes the built-in
+    """Every conf/term_catalogue snippet is a _target_ node that makes the built-in
     EnergyTerm whose energy name is the file's name, and binds to a lattice."""
     from hydra.utils import instantiate
     from omegaconf import OmegaConf

@@ -130,7 +130,7 @@ def test_render_rejects_bad_options(bent, tmp_path):
 def test_bad_render_option_fails_a_run_before_the_solve(tmp_path, monkeypatch):
     from test_cli import TINY, make_cfg
 
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     called = []
     monkeypatch.setattr(cli, "solve_scene", lambda *a, **k: called.append(1))
@@ -164,7 +164,7 @@ def test_missing_libraries_say_what_to_install(no_gl, bent, tmp_path):
 def test_missing_libraries_fail_a_run_before_the_solve(no_gl, tmp_path, monkeypatch):
     from test_cli import TINY, make_cfg
 
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     called = []
     monkeypatch.setattr(cli, "solve_scene", lambda *a, **k: called.append(1))
@@ -176,7 +176,7 @@ def test_missing_libraries_fail_a_run_before_the_solve(no_gl, tmp_path, monkeypa
 def test_render_off_needs_no_gl(no_gl, tmp_path):
     from test_cli import TINY, make_cfg
 
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     s = cli.run(make_cfg(*TINY, "render=off"), outdir=tmp_path)
     assert s["files"] == {"result": "result.npz", "vtm": "bundle.vtm"}

@@ -536,7 +536,7 @@ SWEEP_NX = (0.0, 0.005, 0.01, 0.015)
 def make_cfg(*overrides):
     from hydra import compose, initialize_config_dir
 
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
         return compose(config_name="config", overrides=list(overrides))
@@ -544,7 +544,7 @@ def make_cfg(*overrides):
 
 def sweep(root, **kw):
     """A sequential sweep over the axial load, one folder per scene; returns the summaries."""
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     return [cli.run(make_cfg(*TINY, f"loads.nx={nx}", f"name=s{i}"), outdir=root / f"s{i}")
             for i, nx in enumerate(SWEEP_NX)]
@@ -557,7 +557,7 @@ def leftovers(root):
 
 def interrupt_scene(monkeypatch, name, after=3):
     """Make the solve of scene ``name`` raise KeyboardInterrupt (Ctrl-C) after ``after`` iterations."""
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     real = cli.minimize
 
@@ -609,7 +609,7 @@ def test_interrupt_while_writing_leaves_the_old_result_intact(tmp_path, monkeypa
     """Ctrl-C in the middle of rewriting result.npz: the previous file is
     untouched under its name, no temporary file is left, and the scene is
     marked incomplete, so a rerun redoes it."""
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     cfg = make_cfg(*TINY, "loads.nx=0.01")
     cli.run(cfg, outdir=tmp_path)
@@ -637,7 +637,7 @@ def test_resume_redoes_a_scene_whose_result_is_damaged(tmp_path, damage, caplog)
     deleted: resume does not trust it and redoes the scene."""
     import logging
 
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     cfg = make_cfg(*TINY, "loads.nx=0.01")
     first = cli.run(cfg, outdir=tmp_path)
@@ -888,7 +888,7 @@ def test_ctrl_c_in_a_real_multirun_sweep(tmp_path):
 def test_same_config_same_bits_through_the_command_line(tmp_path):
     """Two runs of one config into two folders: q, the nodes and every energy
     in result.npz are bitwise identical."""
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     cfg = make_cfg(*TINY, "loads.nx=0.01", "seed=3")
     cli.run(cfg, outdir=tmp_path / "a")

@@ -1,4 +1,4 @@
-"""Every thesis scenario (conf/experiment/thesis/) runs end to end at a reduced size.
+"""Every thesis scenario (torchbundle/conf/experiment/thesis/) runs end to end at a reduced size.
 
 The full-size runs and what they show are in the README's "Thesis scenarios"
 table (experiments/calibration/run_scenarios.sh makes them); here each config
@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 
-from torchbundle import cli
+from torchbundle.app import cli
 from torchbundle.analysis.classify import LABELS
 
-CONF = Path(__file__).resolve().parent.parent / "conf"
+CONF = Path(__file__).resolve().parent.parent / "torchbundle" / "conf"
 SCENES = sorted(p.stem for p in (CONF / "experiment" / "thesis").glob("*.yaml"))
 # Reduced sizes: 3x3 Cartesian (one interior filament), 2 rings of 5 axisymmetric, n = 6.
 REDUCED = {"cartesian": ["lattice.l=3", "lattice.m=3"], "axisymmetric": ["lattice.l=2", "lattice.m=5"]}

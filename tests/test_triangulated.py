@@ -15,11 +15,11 @@ from test_energy import loop_energy
 from torchbundle import testing as tbt
 
 ROOT = Path(__file__).resolve().parent.parent
-CSV = ROOT / "experiments" / "data" / "jittered_fascicle.csv"
+CSV = ROOT / "torchbundle" / "conf" / "data" / "jittered_fascicle.csv"
 
 
 def fascicle(n=4, length=2.0):
-    from torchbundle.cli import read_points
+    from torchbundle.app.cli import read_points
 
     pts, stiff = read_points(CSV)
     return tb.TriangulatedLattice(pts, n, length, stiff=stiff)
@@ -27,7 +27,7 @@ def fascicle(n=4, length=2.0):
 
 def inner_fascicle(n=3, length=1.5):
     """The shipped fascicle's inner 19 axons (its first two jittered rings)."""
-    from torchbundle.cli import read_points
+    from torchbundle.app.cli import read_points
 
     return tb.TriangulatedLattice(read_points(CSV)[0][:19], n, length)
 
@@ -191,7 +191,7 @@ def test_analysis_measures_and_render(tmp_path):
 def test_cross_section_experiment_builds_from_its_config(tmp_path):
     from hydra import compose, initialize_config_dir
 
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
         cfg = compose(config_name="config", overrides=[
@@ -207,7 +207,7 @@ def test_cross_section_experiment_builds_from_its_config(tmp_path):
 def test_hexagonal_lattice_option_of_the_cli():
     from hydra import compose, initialize_config_dir
 
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
         cfg = compose(config_name="config", overrides=["lattice=hexagonal", "lattice.rings=3", "lattice.n=5"])

@@ -105,13 +105,13 @@ def test_bad_input():
 def test_twist_sweep_job_from_config(tmp_path):
     from hydra import compose, initialize_config_dir
 
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
         cfg = compose(config_name="config", overrides=[
             "experiment=twist/asm_twist_sweep", "lattice.l=2", "lattice.m=4", "lattice.n=4",
             "params.angles=[0.0,0.2,0.4]", "params.render_at=[0.4]", "render=off", f"outdir={tmp_path}"])
-    assert cfg.job == "torchbundle.twist.twist_sweep"
+    assert cfg.job == "torchbundle.app.jobs.twist_sweep"
     summary = cli.run(cfg)
     assert summary["angles"] == [0.0, 0.2, 0.4] and len(summary["torque"]) == 3
     assert all(summary["converged"])

@@ -18,7 +18,7 @@ from .io import load_result
 
 from . import testing  # noqa: E402  tb.testing: checks for (custom) energy terms
 
-__version__ = "0.1.0"
+from ._version import __version__
 
 __all__ = [
     "Lattice", "CartesianLattice", "AxisymmetricLattice", "TriangulatedLattice", "HexagonalLattice",

@@ -38,7 +38,7 @@ def _make_readable(tmp) -> None:
 
 
 def _library_version() -> str:
-    from . import __version__
+    from ._version import __version__
 
     return __version__
 

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ._optional import require
 from .geometry import half_angle_ratio
 from .io import atomic_path
 
@@ -133,7 +134,7 @@ def point_fields(model, q: torch.Tensor) -> dict[str, np.ndarray]:
 
 
 def _polyline(points: np.ndarray):
-    import pyvista as pv
+    pv = require("pyvista", "renders")
 
     poly = pv.PolyData(points)
     poly.lines = np.concatenate([[len(points)], np.arange(len(points))]).astype(np.int64)
@@ -144,7 +145,7 @@ def bundle_multiblock(model, q: torch.Tensor):
     """A ``pyvista.MultiBlock`` of one polyline a filament (block
     ``filament_<f>``), point data :func:`point_fields` plus the displacement
     vector, field data ``stiff`` and ``filament``."""
-    import pyvista as pv
+    pv = require("pyvista", "renders")
 
     with torch.no_grad():
         x = model.positions(model.check_state(q)).cpu().numpy().astype(np.float64)
@@ -174,7 +175,7 @@ def write_vtm(path, model, q: torch.Tensor) -> Path:
         raise ValueError(f"path must end in .vtm, got {path}")
     path.parent.mkdir(parents=True, exist_ok=True)
     mb = bundle_multiblock(model, q)
-    tmpdir = Path(tempfile.mkdtemp(prefix=f".{path.stem}.", dir=path.parent))
+    tmpdir = Path(tempfile.mkdtemp(prefix=f".{path.stem}.", suffix=".tmpdir", dir=path.parent))
     try:
         mb.save(tmpdir / path.name)
         pieces = tmpdir / path.stem
@@ -191,7 +192,7 @@ def write_vtm(path, model, q: torch.Tensor) -> Path:
 
 # -- renders ------------------------------------------------------------------
 def _merged_lines(x: np.ndarray, values: np.ndarray, name: str, which: np.ndarray):
-    import pyvista as pv
+    pv = require("pyvista", "renders")
 
     idx = np.nonzero(which)[0]
     if len(idx) == 0:
@@ -268,7 +269,7 @@ def render_views(model, q: torch.Tensor, outdir, *, field: str = "curvature", hi
     check_options(field=field, stiff_opacity=stiff_opacity, side_size=side_size, end_size=end_size,
                   tube_radius=tube_radius)
     offscreen_backend()
-    import pyvista as pv
+    pv = require("pyvista", "renders")
 
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)

@@ -10,9 +10,10 @@ twist as a tensor with ``requires_grad``.
 * :func:`torque`: ``∂E/∂τ`` at a state, by autograd.
 * :func:`sweep`: a continuation in ``τ``, each solve started from the
   previous minimum.
-* :func:`twist_sweep`: the command-line job
-  (``python -m torchbundle experiment=twist/asm_twist_sweep``): sweep, plot
-  torque against twist, render a few angles.
+* :func:`plot_torque`: torque against twist.
+
+The command-line job (``python -m torchbundle experiment=twist/asm_twist_sweep``)
+is :func:`torchbundle.app.jobs.twist_sweep`.
 """
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ from .boundary import Pinned
 from .model import Model
 from .solve import Result, minimize
 
-__all__ = ["pinned_term", "set_twist", "torque", "sweep", "twist_sweep"]
+__all__ = ["pinned_term", "set_twist", "torque", "sweep", "plot_torque"]
 
 
 def pinned_term(model: Model) -> Pinned:
@@ -116,13 +117,12 @@ def _angles(params) -> list[float]:
 
 def plot_torque(path: Path, data: dict, title: str = "") -> Path:
     """Torque against twist (PNG), with the small-twist slope (torsional stiffness) dashed."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from ._optional import figure
+    from .analysis.plots import save_figure
 
     a, T, conv = data["angle"], data["torque"], data["converged"]
-    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    fig = figure(figsize=(6.4, 4.4))
+    ax = fig.subplots()
     ax.plot(a, T, "-", color="tab:blue", lw=1.5)
     ax.plot(a[conv], T[conv], "o", color="tab:blue", label="torque dE*/dτ (autograd)")
     if (~conv).any():
@@ -137,68 +137,4 @@ def plot_torque(path: Path, data: dict, title: str = "") -> Path:
     ax.set_title(title)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
-def twist_sweep(cfg, outdir: Path) -> dict:
-    """Command-line job ``job=torchbundle.twist.twist_sweep``.
-
-    Builds the scene of ``cfg`` (it must have a pinned end), sweeps the twist
-    through ``params.angles`` (or ``linspace(0, params.max_twist,
-    params.steps)``) by continuation from ``model.initial_state(cfg.seed)``,
-    with ``cfg.solver``'s settings, and writes to ``outdir``:
-    ``twist_sweep.npz`` (the arrays of :func:`sweep`), ``torque.png`` and,
-    when ``cfg.render.enabled``, side/end renders at the angles of
-    ``params.render_at`` (the nearest swept ones). Returns the summary record.
-    """
-    from .cli import build_model
-
-    outdir = Path(outdir)
-    params = cfg.get("params") or {}
-    angles = _angles(params)
-    model = build_model(cfg, twist=angles[0])
-    s = cfg.solver
-    q0 = model.initial_state(int(cfg.seed), amplitude=float(s.get("amplitude", 0.05)))
-    import logging
-
-    log = logging.getLogger("torchbundle")
-
-    def report(i, a, res):
-        log.info("twist %.4f: energy %.8g torque %.6g converged %s after %d iterations (%.1f s)", a,
-                 float(res.energy), float(torque(model, res.q)), bool(res.converged), int(res.iterations),
-                 res.wall_time)
-
-    data = sweep(model, angles, q0, method=s.method, gtol=float(s.gtol), max_iter=int(s.max_iter),
-                 time_limit=None if s.get("time_limit") is None else float(s.time_limit), callback=report)
-    npz = outdir / "twist_sweep.npz"
-    np.savez(npz, **{k: v for k, v in data.items() if k != "energies"},
-             **{f"energy_{k}": v for k, v in data["energies"].items()})
-    files = {"sweep": npz.name}
-    lat = model.lattice
-    title = f"{lat.kind} {getattr(lat, 'l', '')}×{getattr(lat, 'm', '')}, n={lat.n}, L={lat.length:g}"
-    files["torque_png"] = plot_torque(outdir / "torque.png", data, title).name
-    if cfg.render.get("enabled", False):
-        from .render import render_views
-
-        for want in params.get("render_at", []) or []:
-            i = int(np.argmin(np.abs(data["angle"] - float(want))))
-            a = float(data["angle"][i])
-            set_twist(model, a)
-            paths = render_views(model, torch.as_tensor(data["q"][i], dtype=model.dtype), outdir,
-                                 field=cfg.render.field, prefix=f"twist_{a:.2f}_",
-                                 hide_stiff_in_end_view=bool(cfg.render.hide_stiff_in_end_view))
-            files.update({f"{k}_{a:.2f}": p.name for k, p in paths.items()})
-    return {
-        "name": cfg.get("name", "twist_sweep"),
-        "angles": data["angle"].tolist(),
-        "torque": data["torque"].tolist(),
-        "energy": data["energy"].tolist(),
-        "converged": data["converged"].tolist(),
-        "iterations": data["iterations"].tolist(),
-        "grad_rms": data["grad_rms"].tolist(),
-        "torsional_stiffness": (float(data["torque"][1] / data["angle"][1]) if len(angles) > 1
-                                and data["angle"][1] != 0 else None),
-        "files": files,
-    }
+    return save_figure(fig, path, dpi=110)

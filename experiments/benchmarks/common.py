@@ -27,19 +27,19 @@ ROOT = HERE.parents[1]
 RESULTS = HERE / "results" / ("quick" if "--quick" in sys.argv[1:] else "")
 
 # The thesis-sized scene (MODEL.md §6, second probe), overridden by the
-# calibrated defaults in conf/ where they are committed.
+# calibrated defaults in torchbundle/conf/ where they are committed.
 DEFAULTS = dict(l=5, m=15, n=40, length=24.0, radius=1.0, b_int=1.0, b_ext=10.0, k=0.01, c1=1e-3, c2=1.0,
                 c3=1000.0, nx=0.4, np=0.1, nrot=0.0)
 
 
 def scene_defaults() -> dict:
-    """DEFAULTS with the material, Np, length and radius of conf/config.yaml and
-    conf/lattice/axisymmetric.yaml, where present (the calibrated defaults)."""
+    """DEFAULTS with the material, Np, length and radius of torchbundle/conf/config.yaml and
+    torchbundle/conf/lattice/axisymmetric.yaml, where present (the calibrated defaults)."""
     out = dict(DEFAULTS)
     try:
         import yaml
 
-        cfg = yaml.safe_load((ROOT / "conf" / "config.yaml").read_text())
+        cfg = yaml.safe_load((ROOT / "torchbundle" / "conf" / "config.yaml").read_text())
         for key in ("b_int", "b_ext", "k", "c1", "c2", "c3"):
             if key in cfg.get("material", {}):
                 out[key] = float(cfg["material"][key])
@@ -47,7 +47,7 @@ def scene_defaults() -> dict:
             if key in cfg.get("loads", {}):
                 out[key] = float(cfg["loads"][key])
         # The benchmarks' shape is the task's (5 x 15, n = 40), not conf's resolution.
-        lat = yaml.safe_load((ROOT / "conf" / "lattice" / "axisymmetric.yaml").read_text())
+        lat = yaml.safe_load((ROOT / "torchbundle" / "conf" / "lattice" / "axisymmetric.yaml").read_text())
         for key in ("length", "radius"):
             out[key] = float(lat.get(key, out[key]))
     except (OSError, ImportError, AttributeError, TypeError):

@@ -59,7 +59,7 @@ def own_measures(npz_path: Path, summary: dict) -> dict:
     import torch
     from omegaconf import OmegaConf
 
-    from torchbundle.cli import build_lattice
+    from torchbundle.app.cli import build_lattice
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import measures

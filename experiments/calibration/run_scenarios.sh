@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Run every thesis scenario (conf/experiment/thesis/*.yaml) through the CLI,
+# Run every thesis scenario (torchbundle/conf/experiment/thesis/*.yaml) through the CLI,
 # one after another (the machine's cores are shared), into outputs/thesis/<name>,
 # then compose one small PNG a scenario into docs/ (figures.py).
 # Usage: experiments/calibration/run_scenarios.sh [name ...]
@@ -8,7 +8,7 @@ cd "$(dirname "$0")/../.."
 export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1
 names=("$@")
 if [ ${#names[@]} -eq 0 ]; then
-  for f in conf/experiment/thesis/*.yaml; do names+=("$(basename "$f" .yaml)"); done
+  for f in torchbundle/conf/experiment/thesis/*.yaml; do names+=("$(basename "$f" .yaml)"); done
 fi
 for name in "${names[@]}"; do
   echo "== $name"

@@ -162,11 +162,11 @@ PHASES = {
 }
 
 
-# The chosen defaults (conf/config.yaml material, conf/lattice/*.yaml).
+# The chosen defaults (torchbundle/conf/config.yaml material, torchbundle/conf/lattice/*.yaml).
 CHOSEN = dict(b_int=0.01, b_ext=0.1, k=0.07, c1=1e-3, c2=4.0, c3=100.0)
 CHOSEN_LATTICE = {"axisymmetric": dict(size=(5, 15), n=12, length=1.4),
                   "cartesian": dict(size=(5, 5), n=12, length=2.5)}
-# Scenario configs that override a lattice value (conf/experiment/thesis/).
+# Scenario configs that override a lattice value (torchbundle/conf/experiment/thesis/).
 SCENARIO_LATTICE = {"fig6_4_internal": dict(length=3.2)}
 
 

@@ -1,6 +1,9 @@
-"""Figures of the analysis (matplotlib, Agg backend) and a load-path animation (PyVista + imageio).
+"""Figures of the analysis (matplotlib) and a load-path animation (PyVista + imageio).
 
-Each function writes one file and returns its path; none opens a window.
+Each function writes one file (through :func:`torchbundle.io.atomic_path`) and
+returns its path; none opens a window. The figures are drawn with matplotlib's
+object API on an Agg canvas (:func:`torchbundle._optional.figure`), so the
+caller's pyplot backend is never switched.
 """
 from __future__ import annotations
 
@@ -9,6 +12,8 @@ from typing import Sequence
 
 import numpy as np
 
+from .._optional import figure, require
+from ..io import atomic_path
 from .classify import LABELS
 
 #: One colour per label, fixed so that figures compare.
@@ -16,24 +21,26 @@ LABEL_COLOURS = {"straight": "#bdbdbd", "pinched": "#4393c3", "internal_buckling
                  "breakthrough": "#d6604d", "torsional_buckling": "#5aae61", "rotated": "#8073ac"}
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+def _subplots(*grid, figsize):
+    fig = figure(figsize=figsize)
+    return fig, fig.subplots(*grid)
 
 
-def _finish(plt, fig, ax, path, title) -> Path:
-    """Title, layout, save at 120 dpi, close: the common end of every figure."""
+def save_figure(fig, path, dpi=120) -> Path:
+    """``fig.savefig`` through the atomic write (a killed run leaves the old
+    file or none, never half a PNG); the format comes from ``path``'s suffix."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
+    return path
+
+
+def _finish(fig, ax, path, title) -> Path:
+    """Title, layout, save at 120 dpi: the common end of every figure."""
     if title:
         ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=120)
 
 
 def load_response(path, loads, shortening, deflection, *, down=None, critical=None, xlabel="axial load $N_x$",
@@ -46,8 +53,7 @@ def load_response(path, loads, shortening, deflection, *, down=None, critical=No
         down: optional ``(loads, shortening, deflection)`` of the decreasing path.
         critical: a load to mark (dashed line), e.g. the Euler load.
     """
-    plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    fig, axes = _subplots(1, 2, figsize=(9, 3.4))
     for ax, y, name in ((axes[0], shortening, "end shortening $(L - x_n)/L$"),
                         (axes[1], deflection, "max lateral deflection")):
         ax.plot(loads, y, "o-", label="load increasing")
@@ -61,16 +67,15 @@ def load_response(path, loads, shortening, deflection, *, down=None, critical=No
     axes[0].legend(fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)
-    return _finish(plt, fig, axes[0], path, None)
+    return _finish(fig, axes[0], path, None)
 
 
 def eigenvalues_vs_load(path, loads, eigenvalues, *, critical=None, xlabel="axial load $N_x$", title=None) -> Path:
     """The lowest Hessian eigenvalues (M, k) against load, the critical load marked."""
-    plt = _plt()
     ev = np.atleast_2d(np.asarray(eigenvalues, dtype=float))
     if ev.shape[0] != len(loads):
         ev = ev.T
-    fig, ax = plt.subplots(figsize=(5, 3.4))
+    fig, ax = _subplots(figsize=(5, 3.4))
     for i in range(ev.shape[1]):
         ax.plot(loads, ev[:, i], "o-", ms=3, label=f"$\\lambda_{i + 1}$")
     ax.axhline(0, color="k", lw=0.8)
@@ -80,13 +85,12 @@ def eigenvalues_vs_load(path, loads, eigenvalues, *, critical=None, xlabel="axia
     ax.set_ylabel("lowest Hessian eigenvalues")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    return _finish(plt, fig, ax, path, title)
+    return _finish(fig, ax, path, title)
 
 
 def convergence(path, ns, errors: dict, *, title=None) -> Path:
     """Relative error of critical loads against n (log-log), one line a condition, with fitted orders."""
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(5, 3.6))
+    fig, ax = _subplots(figsize=(5, 3.6))
     ns = np.asarray(ns, dtype=float)
     for name, err in errors.items():
         err = np.abs(np.asarray(err, dtype=float))
@@ -96,7 +100,7 @@ def convergence(path, ns, errors: dict, *, title=None) -> Path:
     ax.set_ylabel("relative error of the critical load")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, which="both")
-    return _finish(plt, fig, ax, path, title)
+    return _finish(fig, ax, path, title)
 
 
 def phase_diagram(path, nx: Sequence[float], np_: Sequence[float], labels, *, converged=None, folded=None,
@@ -106,8 +110,7 @@ def phase_diagram(path, nx: Sequence[float], np_: Sequence[float], labels, *, co
     Unconverged scenes are drawn hollow; ``folded[i][j]`` True adds a black
     cross (most filaments folded back: a collapse).
     """
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(5.6, 3.8))
+    fig, ax = _subplots(figsize=(5.6, 3.8))
     seen = set()
     for i, p in enumerate(np_):
         for j, x in enumerate(nx):
@@ -123,13 +126,12 @@ def phase_diagram(path, nx: Sequence[float], np_: Sequence[float], labels, *, co
     ax.set_xlabel("axial load $N_x$")
     ax.set_ylabel("radial pinch $N_p$")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    return _finish(plt, fig, ax, path, title)
+    return _finish(fig, ax, path, title)
 
 
 def consistency(path, loads, fractions, *, level=None, critical=None, label="breakthrough", title=None) -> Path:
     """Fraction of seeds showing ``label`` against load (thesis 8.2.2)."""
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(5, 3.4))
+    fig, ax = _subplots(figsize=(5, 3.4))
     ax.plot(loads, fractions, "o-")
     if level is not None:
         ax.axhline(level, color="k", ls=":", label=f"level {level:g}")
@@ -141,7 +143,7 @@ def consistency(path, loads, fractions, *, level=None, critical=None, label="bre
     ax.grid(alpha=0.3)
     if level is not None or critical is not None:
         ax.legend(fontsize=8)
-    return _finish(plt, fig, ax, path, title)
+    return _finish(fig, ax, path, title)
 
 
 def animate_path(path, model_of_load, steps, *, size=(900, 320), fps=2) -> Path:
@@ -154,7 +156,7 @@ def animate_path(path, model_of_load, steps, *, size=(900, 320), fps=2) -> Path:
     """
     import tempfile
 
-    import imageio.v2 as imageio
+    imageio = require("imageio.v2", "the load-path GIF")
 
     from .. import render
 
@@ -167,22 +169,21 @@ def animate_path(path, model_of_load, steps, *, size=(900, 320), fps=2) -> Path:
             img = imageio.imread(paths["side_png"])
             frames.append(_caption(img, f"{st.direction}  load {st.load:.4g}  {st.label}"))
     path = Path(path)
-    imageio.mimsave(path, frames, duration=1.0 / fps, loop=0)
+    with atomic_path(path) as tmp:
+        imageio.mimsave(tmp, frames, format="GIF", duration=1.0 / fps, loop=0)
     return path
 
 
 def _caption(img: np.ndarray, text: str) -> np.ndarray:
     """The frame with a caption strip above it (drawn with matplotlib)."""
-    plt = _plt()
     h, w = img.shape[:2]
-    fig = plt.figure(figsize=(w / 100, (h + 40) / 100), dpi=100)
+    fig = figure(figsize=(w / 100, (h + 40) / 100), dpi=100)
     ax = fig.add_axes([0, 0, 1, h / (h + 40)])
     ax.imshow(img)
     ax.axis("off")
     fig.text(0.01, 1 - 20 / (h + 40), text, fontsize=12, va="center")
     fig.canvas.draw()
     out = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
-    plt.close(fig)
     return out
 
 

@@ -84,8 +84,8 @@ term supports::
         tb.testing.assert_batched_equals_loop(ConfiningTube(2.0, radius=1.02))
 
 Placing it from the command line: any term is a Hydra ``_target_`` node in
-an experiment's ``terms`` list (``conf/experiment/custom_term.yaml``;
-the built-ins are catalogued in ``conf/terms/``)::
+an experiment's ``terms`` list (``torchbundle/conf/experiment/custom_term.yaml``;
+the built-ins are catalogued in ``torchbundle/conf/term_catalogue/``)::
 
     terms:
       - _target_: mypackage.ConfiningTube

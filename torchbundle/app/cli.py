@@ -24,18 +24,19 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from .. import IterationInfo, Result, minimize  # the package root's names (the solvers' home may move)
+from .._version import __version__
+from ..boundary import Clamped, ClampedJoint, Pinned
+from ..energy import AxialLoad, Bending, EnergyTerm, NonOverlap, PinchLoad, RadialPinchLoad, RotationLoad, Springs
+from ..io import save_solve, write_json
+from ..lattice import AxisymmetricLattice, CartesianLattice, HexagonalLattice, Lattice, TriangulatedLattice
+from ..model import Model
 from . import config as _config
-from .boundary import Clamped, ClampedJoint, Pinned
-from .energy import AxialLoad, Bending, EnergyTerm, NonOverlap, PinchLoad, RadialPinchLoad, RotationLoad, Springs
-from .io import save_solve, write_json
-from .lattice import AxisymmetricLattice, CartesianLattice, HexagonalLattice, Lattice, TriangulatedLattice
-from .model import Model
-from .solve import IterationInfo, Result, minimize
 
 log = logging.getLogger("torchbundle")
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
-CONF_DIR = REPO_ROOT / "conf"
+#: The packaged configs (``torchbundle/conf``).
+CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
 
 #: Load and material symbols that :func:`build_model` takes as overrides.
 LOAD_KEYS = ("nx", "ny", "nz", "np", "nrot")
@@ -53,7 +54,8 @@ def _lattice_node(cfg):
 
 def resolve_path(p) -> Path:
     """A data path: absolute, else from the working directory (Hydra's
-    original one), else from the repository root."""
+    original one), else from the packaged config folder ``torchbundle/conf``
+    (which holds ``data/jittered_fascicle.csv``)."""
     path = Path(str(p)).expanduser()
     if path.is_absolute():
         return path
@@ -65,7 +67,7 @@ def resolve_path(p) -> Path:
         cand = Path.cwd() / path
     if cand.exists():
         return cand
-    return REPO_ROOT / path
+    return CONF_DIR / path
 
 
 def read_points(path) -> tuple[np.ndarray, np.ndarray | None]:
@@ -298,8 +300,6 @@ def _plain(v):
 def summary_record(cfg, model: Model, result: Result) -> dict:
     """The ``summary.json`` record of a solve: energy breakdown, outcome, and
     the main config values (flat enough for :mod:`torchbundle.collect`)."""
-    from . import __version__
-
     def section(name):
         node = cfg.get(name)
         return OmegaConf.to_container(node, resolve=True, throw_on_missing=False) if node is not None else {}
@@ -338,7 +338,7 @@ def write_outputs(outdir, cfg, model: Model, result: Result, extra: dict | None 
     Returns a dict of the paths written (``result``, ``vtm``, ``side_png``,
     ``end_png``, ``summary``).
     """
-    from . import render
+    from .. import render
 
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
@@ -357,7 +357,7 @@ def write_outputs(outdir, cfg, model: Model, result: Result, extra: dict | None 
                 stiff_opacity=r.stiff_opacity, tube_radius=r.tube_radius, side_size=tuple(r.side_size),
                 end_size=tuple(r.end_size)))
     summary = summary_record(cfg, model, result)
-    from .analysis import classify  # the behaviour label and the measures behind it
+    from ..analysis import classify  # the behaviour label and the measures behind it
 
     cls = classify(model, q)
     summary["label"] = cls.labels if cls.batched else cls.label
@@ -403,7 +403,7 @@ def _complete(outdir: Path, cfg) -> dict | None:
             log.warning("%s: %s, listed in summary.json, is missing: redoing the scene", outdir, name)
             return None
     if "result" in files:
-        from .io import load_result
+        from ..io import load_result
 
         try:
             load_result(outdir / files["result"])
@@ -468,7 +468,7 @@ def run(cfg, outdir=None) -> dict:
 
     render_cfg = cfg.get("render")
     if render_cfg is not None and render_cfg.enabled:
-        from .render import check_options, offscreen_backend
+        from ..render import check_options, offscreen_backend
 
         # Fail before the solve, not after it, on a bad option or no off-screen OpenGL.
         check_options(**OmegaConf.to_container(render_cfg, resolve=True))

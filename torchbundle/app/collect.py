@@ -1,6 +1,6 @@
 """Gather a sweep's ``summary.json`` files into one CSV table.
 
-``python -m torchbundle.collect DIR [-o table.csv]`` (or ``torchbundle-collect``)
+``python -m torchbundle.app.collect DIR [-o table.csv]`` (or ``torchbundle-collect``)
 walks ``DIR`` for ``summary.json`` files (one a scene), flattens each record
 (nested keys joined with dots: ``loads.nx``, ``energies.bending``) and writes
 one row a scene, columns in first-seen order, to ``DIR/summary.csv`` by default.
@@ -13,7 +13,7 @@ import json
 import sys
 from pathlib import Path
 
-from .io import atomic_write
+from ..io import atomic_write
 
 
 def flatten(d: dict, prefix: str = "") -> dict:

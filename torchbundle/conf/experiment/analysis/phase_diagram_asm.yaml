@@ -8,7 +8,7 @@ defaults:
   - override /render: "off"
 
 name: phase_diagram_asm
-job: torchbundle.analysis.jobs.phase_diagram_asm
+job: torchbundle.app.jobs.phase_diagram_asm
 params:
   n: null
   nx: [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8]

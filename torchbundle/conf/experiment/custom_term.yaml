@@ -3,12 +3,12 @@
 # experiments/custom_term/confining_tube.py around the thesis's Figure 8.6
 # scene (axisymmetric 5x15, Nx = 0.6, Np = 0: spokes of filaments bulge out,
 # "breakthrough buckling"), which the tube stops 0.02 outside the sheath;
-# plus the built-in sheath containment taken from the conf/terms catalogue.
+# plus the built-in sheath containment taken from the conf/term_catalogue.
 # Run from the repository root (which makes experiments.custom_term
 # importable):  python -m torchbundle experiment=custom_term
 defaults:
-  # conf/terms/containment.yaml, placed under params so that terms can list it.
-  - /terms@params.term_library.containment: containment
+  # conf/term_catalogue/containment.yaml, placed under params so that terms can list it.
+  - /term_catalogue@params.term_library.containment: containment
   - override /lattice: axisymmetric
   - override /bc: clamped_pinned
 

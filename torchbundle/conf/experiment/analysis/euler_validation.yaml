@@ -10,7 +10,7 @@ defaults:
   - override /render: "off"
 
 name: euler_validation
-job: torchbundle.analysis.jobs.euler_validation
+job: torchbundle.app.jobs.euler_validation
 # The scene the config describes is the single filament of the job (B = 1, L = 1).
 lattice:
   l: 1

@@ -12,7 +12,7 @@ defaults:
   - override /render: "off"
 
 name: breakthrough_np02
-job: torchbundle.analysis.jobs.breakthrough_np02
+job: torchbundle.app.jobs.breakthrough_np02
 loads:
   nx: 0.6
   np: 0.2

@@ -1,7 +1,7 @@
-"""Analysis jobs for the command line: ``job=torchbundle.analysis.jobs.<name>``.
+"""Analysis jobs for the command line: ``job=torchbundle.app.jobs.<name>``.
 
 Each is ``fn(cfg, outdir: pathlib.Path) -> dict`` (the CLI contract of
-:func:`torchbundle.cli.run`), reads its free-form parameters from
+:func:`torchbundle.app.cli.run`), reads its free-form parameters from
 ``cfg.params``, writes a results JSON and its figures into ``outdir``, and
 returns the record that becomes ``summary.json``. The experiments
 ``conf/experiment/analysis/*.yaml`` set the defaults, sized to run in a few
@@ -18,6 +18,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..io import atomic_write
+
 log = logging.getLogger("torchbundle")
 
 
@@ -33,8 +35,11 @@ def _params(cfg, defaults: dict) -> dict:
 
 
 def _write(outdir: Path, name: str, record: dict) -> Path:
+    """A results JSON, written atomically (a killed job leaves the old file or none)."""
     path = Path(outdir) / name
-    path.write_text(json.dumps(record, indent=2, default=float))
+    text = json.dumps(record, indent=2, default=float)
+    with atomic_write(path, "w") as f:
+        f.write(text)
     return path
 
 
@@ -90,7 +95,7 @@ def euler_validation(cfg, outdir: Path) -> dict:
     """
     from .. import stability
     from ..continuation import continuation
-    from . import plots
+    from ..analysis import plots
 
     p = _params(cfg, {"ns": [8, 16, 32, 64, 128], "B": 1.0, "L": 1.0, "c3": 1e7,
                       "c3_study": [1.0, 10.0, 100.0, 1e3, 1e4, 1e6, 1e8, 1e10], "n_c3": 64, "path_n": 32,
@@ -183,10 +188,10 @@ def breakthrough_np02(cfg, outdir: Path) -> dict:
     """
     from omegaconf import OmegaConf
 
-    from .. import cli
+    from . import cli
     from ..continuation import continuation, seed_consistency
     from ..lattice import AxisymmetricLattice
-    from . import plots
+    from ..analysis import plots
 
     p = _params(cfg, {"n": None, "np": 0.2, "loads": [0.5, 0.55, 0.6, 0.65, 0.7, 0.8],
                       "seeds": [0, 1, 2, 3, 4, 5], "level": 0.5, "gtol": 1e-5, "max_iter": 3000,
@@ -246,10 +251,10 @@ def phase_diagram_asm(cfg, outdir: Path) -> dict:
     """
     from omegaconf import OmegaConf
 
-    from .. import cli
-    from ..solve import minimize
-    from . import plots
-    from .classify import classify
+    from . import cli
+    from .. import minimize
+    from ..analysis import plots
+    from ..analysis.classify import classify
 
     p = _params(cfg, {"n": None, "nx": [0.0, 0.2, 0.4, 0.6, 0.8], "np": [0.0, 0.1, 0.2], "seed": 0, "gtol": 1e-5,
                       "max_iter": 3000, "time_limit": 240.0})
@@ -286,3 +291,64 @@ def phase_diagram_asm(cfg, outdir: Path) -> dict:
 
 
 __all__ = ["elastica_shortening", "column_builder", "euler_validation", "breakthrough_np02", "phase_diagram_asm"]
+
+
+# -- twist sweep ----------------------------------------------------------------
+def twist_sweep(cfg, outdir: Path) -> dict:
+    """Command-line job ``job=torchbundle.app.jobs.twist_sweep``.
+
+    Builds the scene of ``cfg`` (it must have a pinned end), sweeps the twist
+    through ``params.angles`` (or ``linspace(0, params.max_twist,
+    params.steps)``) by continuation from ``model.initial_state(cfg.seed)``,
+    with ``cfg.solver``'s settings, and writes to ``outdir``:
+    ``twist_sweep.npz`` (the arrays of :func:`sweep`), ``torque.png`` and,
+    when ``cfg.render.enabled``, side/end renders at the angles of
+    ``params.render_at`` (the nearest swept ones). Returns the summary record.
+    """
+    from ..twist import _angles, plot_torque, set_twist, sweep, torque
+    from .cli import build_model
+
+    outdir = Path(outdir)
+    params = cfg.get("params") or {}
+    angles = _angles(params)
+    model = build_model(cfg, twist=angles[0])
+    s = cfg.solver
+    q0 = model.initial_state(int(cfg.seed), amplitude=float(s.get("amplitude", 0.05)))
+    def report(i, a, res):
+        log.info("twist %.4f: energy %.8g torque %.6g converged %s after %d iterations (%.1f s)", a,
+                 float(res.energy), float(torque(model, res.q)), bool(res.converged), int(res.iterations),
+                 res.wall_time)
+
+    data = sweep(model, angles, q0, method=s.method, gtol=float(s.gtol), max_iter=int(s.max_iter),
+                 time_limit=None if s.get("time_limit") is None else float(s.time_limit), callback=report)
+    npz = outdir / "twist_sweep.npz"
+    with atomic_write(npz, "wb") as f:
+        np.savez(f, **{k: v for k, v in data.items() if k != "energies"},
+                 **{f"energy_{k}": v for k, v in data["energies"].items()})
+    files = {"sweep": npz.name}
+    lat = model.lattice
+    title = f"{lat.kind} {getattr(lat, 'l', '')}×{getattr(lat, 'm', '')}, n={lat.n}, L={lat.length:g}"
+    files["torque_png"] = plot_torque(outdir / "torque.png", data, title).name
+    if cfg.render.get("enabled", False):
+        from ..render import render_views
+
+        for want in params.get("render_at", []) or []:
+            i = int(np.argmin(np.abs(data["angle"] - float(want))))
+            a = float(data["angle"][i])
+            set_twist(model, a)
+            paths = render_views(model, torch.as_tensor(data["q"][i], dtype=model.dtype), outdir,
+                                 field=cfg.render.field, prefix=f"twist_{a:.2f}_",
+                                 hide_stiff_in_end_view=bool(cfg.render.hide_stiff_in_end_view))
+            files.update({f"{k}_{a:.2f}": p.name for k, p in paths.items()})
+    return {
+        "name": cfg.get("name", "twist_sweep"),
+        "angles": data["angle"].tolist(),
+        "torque": data["torque"].tolist(),
+        "energy": data["energy"].tolist(),
+        "converged": data["converged"].tolist(),
+        "iterations": data["iterations"].tolist(),
+        "grad_rms": data["grad_rms"].tolist(),
+        "torsional_stiffness": (float(data["torque"][1] / data["angle"][1]) if len(angles) > 1
+                                and data["angle"][1] != 0 else None),
+        "files": files,
+    }

@@ -1,7 +1,7 @@
 # @package _global_
 # A measured-style cross-section (thesis 7.4, MODEL.md §2 triangulated):
 # 61 axon centres of a jittered hexagonal fascicle, generated (not measured)
-# by experiments/data/make_jittered_fascicle.py; Delaunay pairs and cells,
+# by experiments/data/make_jittered_fascicle.py into torchbundle/conf/data/; Delaunay pairs and cells,
 # the convex hull as the stiff sheath. The default scene's loads (Nx = 0.4,
 # Np = 0.1) and the calibrated axisymmetric geometry (radius 1, n = 12,
 # L = 1.4), with the sheath closed by Containment (docs/containment.md).
@@ -9,12 +9,12 @@
 # the shared 2-core machine.
 #   python -m torchbundle experiment=cross_section/jittered_fascicle
 defaults:
-  - /terms@params.term_library.containment: containment
+  - /term_catalogue@params.term_library.containment: containment
   - override /lattice: triangulated
 
 name: jittered_fascicle
 lattice:
-  points_file: experiments/data/jittered_fascicle.csv
+  points_file: data/jittered_fascicle.csv  # found in the packaged conf/ folder
   n: 12
   length: 1.4
 terms:

@@ -12,7 +12,7 @@ defaults:
   - override /solver: scipy
 
 name: asm_twist_sweep
-job: torchbundle.twist.twist_sweep
+job: torchbundle.app.jobs.twist_sweep
 lattice:
   l: 5
   m: 15
