@@ -66,11 +66,13 @@ def test_every_group_option_composes_and_builds(lattice, bc, points_csv):
         solver, render = solvers[i % len(solvers)], renders[i % len(renders)]
         cfg = make_cfg(f"lattice={lattice}", f"bc={bc}", f"solver={solver}", f"render={render}", "lattice.n=6",
                        *extra, *loads)
-        assert cfg.lattice.kind == lattice and cfg.bc.kind == bc and cfg.solver.method == solver
+        assert cfg.bc.kind == bc and cfg.solver.method == solver
         assert cfg.render.enabled is (render == "on")
         model = cli.build_model(cfg)
         names = [t.name for t in model.terms]
-        assert ("clamped" in names) is (bc != "pinned") and ("pinned" in names) is (bc != "clamped")
+        clamp = {"clamped": "clamped", "clamped_pinned": "clamped", "joint": "clamped_joint",
+                 "joint_pinned": "clamped_joint"}.get(bc)
+        assert (clamp is None or clamp in names) and ("pinned" in names) is bc.endswith("pinned")
         assert model.lattice.kind == {"hexagonal": "triangulated"}.get(lattice, lattice)
 
 
@@ -95,24 +97,51 @@ def test_defaults_and_schema():
     # The values live once, in the YAML files; the composed config carries them, typed.
     cfg = make_cfg()
     top = OmegaConf.load(CONF / "config.yaml")
-    for group, option in (("lattice", "axisymmetric"), ("bc", "clamped_pinned"), ("solver", "lbfgs"),
+    for group, option in (("lattice", "axisymmetric"), ("bc", "clamped_pinned"), ("solver", "auto"),
                           ("render", "on")):
         for k, v in OmegaConf.load(CONF / group / f"{option}.yaml").items():
-            assert cfg[group][k] == v, (group, k)
+            if k != "defaults":
+                assert cfg[group][k] == v, (group, k)
     for k, v in top.material.items():
         assert cfg.material[k] == v and isinstance(cfg.material[k], float), k
     for k, v in top.loads.items():
         assert cfg.loads[k] == v, k
     assert set(cfg.loads) == {"nx", "ny", "nz", "np", "nrot"}
     assert {"b_int", "b_ext", "k", "c1", "c2", "c3"} <= set(cfg.material)
-    assert {"kind", "l", "m", "n", "length", "width", "height", "radius", "points_file"} <= set(cfg.lattice)
+    assert set(cfg.lattice) == {"_target_", "l", "m", "n", "length", "radius"}
     assert isinstance(cfg.lattice.n, int) and isinstance(cfg.lattice.length, float)
     assert cfg.seed == 0 and cfg.job == "solve" and cfg.params == {} and cfg.terms == []
     assert cfg.render.field == "curvature" and cfg.dtype == "float64" and cfg.threads == 1 and cfg.resume is True
     cart = make_cfg("lattice=cartesian")
     for k, v in OmegaConf.load(CONF / "lattice" / "cartesian.yaml").items():
-        assert cart.lattice[k] == v, k
+        if k != "defaults":
+            assert cart.lattice[k] == v, k
     assert SolverConfig().time_limit is None and SolverConfig().gtol == 1e-5
+    # The default solver is auto with no wall-clock limit.
+    assert cfg.solver.method == "auto" and cfg.solver.time_limit is None
+
+
+def test_one_source_of_defaults():
+    """The term catalogue interpolates material.* and loads.*: a value set once
+    reaches the built term, and no catalogue file holds its own number for a
+    material or load symbol."""
+    cfg = make_cfg("material.b_int=0.02", "loads.nx=0.3")
+    m = cli.build_model(cfg)
+    assert float(m.term("bending").b_int) == 0.02 and float(m.term("axial").force) == 0.3
+    assert float(m.term("bending").b_ext) == cfg_value("material.b_ext")
+    for f in (CONF / "term_catalogue").glob("*.yaml"):
+        node = OmegaConf.to_container(OmegaConf.load(f), resolve=False)
+        for k, v in node.items():
+            if k in ("b_int", "b_ext", "k", "k_diag", "c1", "c2", "c3", "force", "force_y", "force_z"):
+                assert isinstance(v, str) and v.startswith("${"), (f.name, k, v)
+
+
+def test_terms_override_from_the_command_line(tmp_path):
+    """terms= is a plain list (the catalogue group is term_catalogue), so an
+    override replaces it."""
+    cfg = make_cfg("terms=[{_target_: torchbundle.Containment, c: 5.0}]", "loads.np=0")
+    m = cli.build_model(cfg)
+    assert float(m.term("containment").c) == 5.0
 
 
 def test_bad_overrides_fail_at_compose():
@@ -121,37 +150,39 @@ def test_bad_overrides_fail_at_compose():
     assert "Value 'abc' of type 'str' could not be converted to Integer" in str(e.value.__cause__)
     with pytest.raises(ConfigCompositionException, match="Could not override 'lattice.nn'") as e:
         make_cfg("lattice.nn=3")
-    assert "Key 'nn' not in 'LatticeConfig'" in str(e.value.__cause__)
+    assert "Key 'nn' not in 'AxisymmetricLatticeConfig'" in str(e.value.__cause__)
     with pytest.raises(ConfigCompositionException, match="Could not find 'lattice/hexagon'"):
         make_cfg("lattice=hexagon")
 
 
 @pytest.mark.parametrize("override,message", [
     ("lattice.n=abc", "Value 'abc' of type 'str' could not be converted to Integer\n    full_key: lattice.n"),
-    ("loads.nxx=0.1", "Could not override 'loads.nxx'"),
+    ("loads.nxx=0.1", "loads.nxx: Key 'nxx' not in 'LoadsConfig'"),
 ])
 def test_bad_override_fails_on_the_command_line(tmp_path, monkeypatch, capsys, override, message):
     with pytest.raises(SystemExit) as e:
-        hydra_main(monkeypatch, override, f"hydra.run.dir={tmp_path}")
-    assert e.value.code == 1
-    assert message in capsys.readouterr().err
-    assert not (tmp_path / "summary.json").exists()
+        hydra_main(monkeypatch, override, f"hydra.run.dir={tmp_path / 'run'}")
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert message.split("\n")[0].split("'")[0] in err and len(err.strip().splitlines()) <= 2
+    assert not (tmp_path / "run").exists()
 
 
 def test_bad_values_raise_naming_the_key(points_csv, tmp_path):
-    with pytest.raises(ValueError, match="loads.np .*cartesian"):
+    with pytest.raises(ValueError, match="loads.np: radial_pinch acts on the .* not lattice=cartesian"):
         cli.build_model(make_cfg("lattice=cartesian", "loads.np=0.1"))
-    with pytest.raises(ValueError, match="loads.ny/loads.nz"):
+    with pytest.raises(ValueError, match="loads.ny/loads.nz: pinch acts on the cartesian lattices only"):
         cli.build_model(make_cfg("loads.ny=0.1"))
-    with pytest.raises(ValueError, match="lattice.kind must be one of"):
-        cli.build_lattice(make_cfg("lattice.kind=round"))
-    with pytest.raises(ValueError, match="bc.kind must be one of"):
-        cli.build_model(make_cfg("bc.kind=glued"))
-    with pytest.raises(ValueError, match="bc.clamp must be one of"):
-        cli.build_model(make_cfg("bc.clamp=glue"))
-    with pytest.raises(ValueError, match="dtype must be one of"):
-        cli.build_model(make_cfg("dtype=float16"))
-    with pytest.raises(ValueError, match="lattice.points_file: a triangulated lattice needs"):
+    with pytest.raises(ValueError, match="bc.twist: turns the pinned end: it needs a pinned end"):
+        cli.build_model(make_cfg("bc=clamped", "bc.twist=0.1"))
+    with pytest.raises(ConfigCompositionException, match="Could not find 'lattice/round'"):
+        make_cfg("lattice=round")
+    with pytest.raises(ConfigCompositionException, match="Could not find 'bc/glued'"):
+        make_cfg("bc=glued")
+    with pytest.raises(ConfigCompositionException) as e:
+        make_cfg("dtype=float16")
+    assert "Invalid value 'float16', expected one of [float64, float32]" in str(e.value.__cause__)
+    with pytest.raises(ValueError, match="lattice.points_file: must be set"):
         cli.build_lattice(make_cfg("lattice=triangulated"))
     with pytest.raises(ValueError, match="lattice.points_file: no such file"):
         cli.build_lattice(make_cfg("lattice=triangulated", f"lattice.points_file={tmp_path / 'x.csv'}"))
@@ -162,7 +193,7 @@ def test_bad_values_raise_naming_the_key(points_csv, tmp_path):
     bad.write_text("0,0,1,4\n")
     with pytest.raises(ValueError, match="expected y, z or y, z, stiff"):
         cli.read_points(bad)
-    with pytest.raises(ValueError, match="threads must be >= 1"):
+    with pytest.raises(ValueError, match="threads: must be an integer >= 1, got 0"):
         cli.run(make_cfg("threads=0"), outdir=tmp_path)
     with pytest.raises(TypeError, match="cfg must be an OmegaConf DictConfig"):
         cli.build_model({"lattice": {}})
@@ -198,7 +229,7 @@ def test_build_model_assembles_only_nonzero_terms():
     assert names(m) == ["bending", "springs", "pinch", "rotation", "pinned"]
     assert float(m.term("pinch").force_y) == 0.0 and float(m.term("pinch").force_z) == 0.02
     assert float(m.term("pinned").twist) == 0.1
-    m = cli.build_model(make_cfg("bc=clamped", "bc.clamp=joint", "loads.np=0"))
+    m = cli.build_model(make_cfg("bc=joint", "loads.np=0"))
     assert names(m) == ["bending", "springs", "non_overlap", "axial", "clamped_joint"]
     m = cli.build_model(make_cfg("dtype=float32"))
     assert m.dtype == torch.float32
@@ -251,8 +282,7 @@ def solving_job(cfg, outdir):
 
 
 def with_terms(cfg, terms):
-    # As an experiment config would set them (conf/term_catalogue/ is a config group, so a
-    # command-line "terms=[...]" override is read as a group choice).
+    # As an experiment config would set them (objects the command line cannot spell).
     OmegaConf.update(cfg, "terms", terms, merge=False)
     return cfg
 
@@ -316,7 +346,7 @@ def test_run_end_to_end_in_process(tmp_path, caplog):
     progress = [m for m in msgs if m.startswith("iter ")]
     assert len(progress) >= 2 and "grad_rms" in progress[0] and "energy" in progress[0]
     final = [m for m in msgs if m.startswith("done:")]
-    assert len(final) == 1 and "converged True" in final[0] and "bending" in final[0]
+    assert len(final) == 1 and "status converged" in final[0] and "bending" in final[0]
     assert str(tmp_path / "side.png") in final[0] and str(tmp_path / "result.npz") in final[0]
 
 

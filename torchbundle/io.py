@@ -71,6 +71,38 @@ def atomic_path(path) -> Iterator[Path]:
         raise
 
 
+def is_temporary(path) -> bool:
+    """True for the name of a temporary file of :func:`atomic_path`
+    (``.<stem>.<random>.tmp<suffix>``) or folder of ``render.write_vtm``
+    (``.<stem>.<random>.tmpdir``)."""
+    name = Path(path).name
+    return name.startswith(".") and (".tmp" in name[1:]) and name.count(".") >= 3
+
+
+def remove_stale_temporaries(folder) -> list[Path]:
+    """Remove the temporary files and folders (:func:`is_temporary`) that a
+    killed writer left in ``folder`` (not below it); returns what was removed.
+    Call it only where no other writer is at work in ``folder``."""
+    import shutil
+
+    folder = Path(folder)
+    removed = []
+    if not folder.is_dir():
+        return removed
+    for p in folder.iterdir():
+        if not is_temporary(p):
+            continue
+        try:
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
+            removed.append(p)
+        except FileNotFoundError:
+            pass
+    return removed
+
+
 @contextlib.contextmanager
 def atomic_write(path, mode: str = "wb") -> Iterator[Any]:
     """Open a temporary file next to ``path``; on success it replaces ``path``.

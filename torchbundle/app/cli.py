@@ -26,10 +26,10 @@ from omegaconf import DictConfig, OmegaConf
 
 from .. import IterationInfo, Result, minimize  # the package root's names (the solvers' home may move)
 from .._version import __version__
-from ..boundary import Clamped, ClampedJoint, Pinned
-from ..energy import AxialLoad, Bending, EnergyTerm, NonOverlap, PinchLoad, RadialPinchLoad, RotationLoad, Springs
-from ..io import save_solve, write_json
-from ..lattice import AxisymmetricLattice, CartesianLattice, HexagonalLattice, Lattice, TriangulatedLattice
+from ..boundary import BoundaryCondition, Pinned
+from ..energy import EnergyTerm
+from ..io import remove_stale_temporaries, save_solve, write_json
+from ..lattice import Lattice, TriangulatedLattice
 from ..model import Model
 from . import config as _config
 
@@ -46,6 +46,15 @@ _HASH_EXCLUDE = ("resume", "threads", "outdir")
 
 
 # -- building ---------------------------------------------------------------
+class ConfigError(ValueError):
+    """A config value that cannot make a run. ``key`` is the dotted config key
+    (``lattice.l``); the message starts with it and says what is allowed."""
+
+    def __init__(self, key: str, message: str):
+        self.key = key
+        super().__init__(f"{key}: {message}" if key else message)
+
+
 def _lattice_node(cfg):
     if not isinstance(cfg, DictConfig):
         raise TypeError(f"cfg must be an OmegaConf DictConfig, got {type(cfg).__name__}")
@@ -105,29 +114,77 @@ def read_points(path) -> tuple[np.ndarray, np.ndarray | None]:
     return arr[:, :2], stiff
 
 
+def triangulated_lattice(points_file, n: int, length: float) -> TriangulatedLattice:
+    """The ``_target_`` of ``lattice=triangulated``: a :class:`TriangulatedLattice`
+    of the points (and stiff mask) in the CSV ``points_file`` (:func:`read_points`)."""
+    if points_file is None:
+        raise ValueError("points_file: a triangulated lattice needs a CSV of (y, z) points "
+                         "(lattice.points_file=path/to/points.csv)")
+    pts, stiff = read_points(points_file)
+    return TriangulatedLattice(pts, n, length, stiff=stiff)
+
+
+def _raw(node, key):
+    """The unresolved value of ``node[key]`` (an interpolation's text)."""
+    try:
+        return OmegaConf.to_container(node, resolve=False).get(key)
+    except Exception:
+        return None
+
+
+def _config_key(node, path: str, arg: str) -> str:
+    """The config key a constructor argument ``arg`` of the node at ``path``
+    comes from: the interpolated key (``material.k`` for ``k: ${material.k}``),
+    else ``path.arg``."""
+    raw = _raw(node, arg)
+    if isinstance(raw, str) and raw.startswith("${") and raw.endswith("}") and ":" not in raw:
+        return raw[2:-1]
+    return f"{path}.{arg}" if path else arg
+
+
+def _instantiate(node, path: str, **kwargs):
+    """``hydra.utils.instantiate(node, **kwargs)``; a bad value becomes a
+    :class:`ConfigError` naming the config key (the library names its Python
+    argument: ``l must be >= 1`` from ``lattice.l``)."""
+    from hydra.errors import InstantiationException
+    from hydra.utils import instantiate
+
+    if not (isinstance(node, DictConfig) and "_target_" in node):
+        raise ConfigError(path, f"must be a mapping with a _target_ (e.g. {{_target_: mypackage.MyTerm, "
+                                f"coef: 1.0}}), got {node!r}")
+    try:
+        return instantiate(node, **kwargs)
+    except InstantiationException as exc:
+        cause = exc.__cause__ if exc.__cause__ is not None else exc
+        if isinstance(cause, (ValueError, TypeError)):
+            msg = str(cause)
+            arg = msg.split(" ", 1)[0].split(":", 1)[0].split("(", 1)[0]
+            if arg in node:
+                raise ConfigError(_config_key(node, path, arg), msg) from None
+            raise ConfigError(path, f"{node.get('_target_')}: {msg}") from None
+        raise ConfigError(path, f"cannot instantiate {node.get('_target_')!r}: {str(exc).splitlines()[0]}") from None
+
+
 def build_lattice(cfg) -> Lattice:
-    """The lattice of ``cfg.lattice`` (or of a lattice node itself)."""
+    """The lattice of ``cfg.lattice`` (or of a lattice node itself), by
+    ``instantiate`` of its ``_target_``."""
     lat = _lattice_node(cfg)
-    kind = lat.kind
-    if kind == "cartesian":
-        return CartesianLattice(lat.l, lat.m, lat.n, lat.length, width=lat.width, height=lat.height)
-    if kind == "axisymmetric":
-        return AxisymmetricLattice(lat.l, lat.m, lat.n, lat.length, radius=lat.radius)
-    if kind == "triangulated":
-        if lat.get("points_file") is None or OmegaConf.is_missing(lat, "points_file"):
-            raise ValueError("lattice.points_file: a triangulated lattice needs a CSV of (y, z) points "
-                             "(lattice.points_file=path/to/points.csv)")
-        pts, stiff = read_points(lat.points_file)
-        return TriangulatedLattice(pts, lat.n, lat.length, stiff=stiff)
-    if kind == "hexagonal":
-        return HexagonalLattice(lat.rings, lat.n, lat.length, spacing=lat.spacing)
-    raise ValueError(f"lattice.kind must be one of {_config.LATTICE_KINDS}, got {kind!r}")
+    if "_target_" not in lat:
+        raise ConfigError("lattice", "needs a _target_ (choose an option: lattice=axisymmetric, cartesian, "
+                                     "triangulated or hexagonal)")
+    for k in lat:
+        if OmegaConf.is_missing(lat, k):
+            raise ConfigError(f"lattice.{k}", f"must be set (lattice.{k}=...)")
+    lattice = _instantiate(lat, "lattice")
+    if not isinstance(lattice, Lattice):
+        raise ConfigError("lattice._target_", f"{lat._target_} made a {type(lattice).__name__}, not a Lattice")
+    return lattice
 
 
 def _dtype(cfg) -> torch.dtype:
-    name = cfg.get("dtype", "float64")
+    name = str(_config.plain(cfg.get("dtype", "float64")))
     if name not in _config.DTYPES:
-        raise ValueError(f"dtype must be one of {_config.DTYPES}, got {name!r}")
+        raise ConfigError("dtype", f"must be one of {', '.join(_config.DTYPES)}, got {name!r}")
     return getattr(torch, name)
 
 
@@ -137,43 +194,66 @@ def _nonzero(v) -> bool:
     return v is not None and float(v) != 0.0
 
 
+#: Symbols :func:`build_model` takes as overrides, and the config key each stands for.
+SYMBOL_KEYS = {**{k: f"loads.{k}" for k in LOAD_KEYS}, **{k: f"material.{k}" for k in MATERIAL_KEYS},
+               "twist": "bc.twist"}
+
+
+def _symbol_kwargs(node, overrides: dict) -> dict:
+    """The constructor arguments of ``node`` that interpolate a symbol's config
+    key (``force: ${loads.nx}``), set to that symbol's override value."""
+    raw = OmegaConf.to_container(node, resolve=False)
+    key_of = {v: k for k, v in SYMBOL_KEYS.items()}
+    out = {}
+    for arg, val in raw.items():
+        if isinstance(val, str) and val.startswith("${") and val.endswith("}"):
+            sym = key_of.get(val[2:-1])
+            if sym is not None and sym in overrides:
+                out[arg] = overrides[sym]
+    return out
+
+
 def extra_terms(cfg) -> list[EnergyTerm]:
     """Instantiate ``cfg.terms`` (``_target_`` nodes) as energy terms."""
-    from hydra.utils import instantiate
-
     out = []
     for i, node in enumerate(cfg.get("terms", []) or []):
         if not (isinstance(node, DictConfig) and "_target_" in node):
             raise ValueError(f"terms[{i}] must be a mapping with a _target_ (e.g. "
                              f"{{_target_: mypackage.MyTerm, coef: 1.0}}), got {node!r}")
-        term = instantiate(node)
+        term = _instantiate(node, f"terms[{i}]")
         if not isinstance(term, EnergyTerm):
             raise TypeError(f"terms[{i}]: {node._target_} made a {type(term).__name__}, not an EnergyTerm")
         out.append(term)
     return out
 
 
+def _compatible(term: EnergyTerm, node, path: str, lattice: Lattice) -> None:
+    supports = getattr(term, "supports", None)
+    if supports and lattice.kind not in supports and not term.is_zero():
+        keys = [_config_key(node, path, a) for a in node if a != "_target_"]
+        keys = [k for k in keys if k.startswith("loads.")] or [path]
+        hint = {"pinch": "; use loads.np (radial pinch) on a round lattice",
+                "radial_pinch": "; use loads.ny/loads.nz (pinch) on a cartesian lattice"}.get(term.name, "")
+        raise ConfigError("/".join(keys), f"{term.name} acts on the {' or '.join(supports)} lattices only, "
+                                          f"not lattice={lattice.kind}{hint}")
+
+
 def build_model(cfg, **overrides) -> Model:
-    """The :class:`Model` of a scene. Only terms with a non-zero coefficient
-    are assembled (a scene computes only what it uses):
+    """The :class:`Model` of a scene, built by ``instantiate``: the lattice
+    node, each ``cfg.scene_terms`` node (the built-in terms, from the term
+    catalogue: bending, springs, non-overlap and the loads), each
+    ``cfg.bc.conditions`` node and ``cfg.terms``. A term whose coefficients
+    are all zero is left out (a scene computes only what it uses).
 
-    ======================  ===================================================
-    Bending(b_int, b_ext)   Springs(k, k_diag), NonOverlap(c1, c2, signed)
-    AxialLoad(nx)           PinchLoad(ny, nz) (cartesian only)
-    RadialPinchLoad(np)     (axisymmetric and triangulated) RotationLoad(nrot)
-    bc.kind                 clamped -> Clamped(c3) (or ClampedJoint with
-                            bc.clamp=joint), pinned -> Pinned(c3, bc.twist),
-                            clamped_pinned -> both
-    ======================  ===================================================
-
-    plus ``cfg.terms``. ``overrides`` replace values by symbol: any of
+    ``overrides`` replace values by symbol: any of
     ``nx ny nz np nrot b_int b_ext k k_diag c1 c2 c3 twist`` (a number or an
-    (S,) tensor, for a batch of scenes), ``lattice`` (a Lattice), ``terms``
+    (S,) tensor, for a batch of scenes) reaches every node that interpolates
+    its key (``force: ${loads.nx}``); ``lattice`` (a Lattice), ``terms``
     (further EnergyTerm objects), ``dtype`` (a torch dtype).
     """
     if not isinstance(cfg, DictConfig):
         raise TypeError(f"cfg must be an OmegaConf DictConfig, got {type(cfg).__name__}")
-    allowed = set(LOAD_KEYS) | set(MATERIAL_KEYS) | {"twist", "lattice", "terms", "dtype"}
+    allowed = set(SYMBOL_KEYS) | {"lattice", "terms", "dtype"}
     unknown = sorted(set(overrides) - allowed)
     if unknown:
         raise TypeError(f"build_model got unknown overrides {unknown}; allowed: {sorted(allowed)}")
@@ -182,42 +262,37 @@ def build_model(cfg, **overrides) -> Model:
         lattice = build_lattice(cfg)
     elif not isinstance(lattice, Lattice):
         raise TypeError(f"lattice must be a torchbundle Lattice, got {type(lattice).__name__}")
-    mat = {k: overrides.get(k, cfg.material.get(k)) for k in MATERIAL_KEYS}
-    loads = {k: overrides.get(k, cfg.loads.get(k)) for k in LOAD_KEYS}
-    twist = overrides.get("twist", cfg.bc.get("twist", 0.0))
+    symbols = {k: v for k, v in overrides.items() if k in SYMBOL_KEYS}
 
-    terms: list[EnergyTerm] = [
-        Bending(b_int=mat["b_int"], b_ext=mat["b_ext"]),
-        Springs(k=mat["k"], k_diag=mat["k_diag"]),
-        NonOverlap(c1=mat["c1"], c2=mat["c2"], signed=bool(cfg.material.get("signed", True))),
-    ]
-    if _nonzero(loads["nx"]):
-        terms.append(AxialLoad(loads["nx"]))
-    if _nonzero(loads["ny"]) or _nonzero(loads["nz"]):
-        if lattice.kind != "cartesian":
-            raise ValueError(f"loads.ny/loads.nz (pinch) act on the faces of a cartesian lattice, not a "
-                             f"{lattice.kind} one; use loads.np (radial pinch) instead")
-        terms.append(PinchLoad(loads["ny"], loads["nz"]))
-    if _nonzero(loads["np"]):
-        if lattice.kind == "cartesian":
-            raise ValueError("loads.np (radial pinch) needs a round boundary (axisymmetric or triangulated "
-                             "lattice); use loads.ny/loads.nz on a cartesian lattice")
-        terms.append(RadialPinchLoad(loads["np"]))
-    if _nonzero(loads["nrot"]):
-        terms.append(RotationLoad(loads["nrot"]))
+    terms: list[EnergyTerm] = []
+    for name, node in (cfg.get("scene_terms") or {}).items():
+        if node is None:  # scene_terms.<name>=null drops a built-in term
+            continue
+        path = f"scene_terms.{name}"
+        term = _instantiate(node, path, **_symbol_kwargs(node, symbols))
+        if not isinstance(term, EnergyTerm):
+            raise ConfigError(f"{path}._target_", f"{node._target_} made a {type(term).__name__}, not an EnergyTerm")
+        _compatible(term, node, path, lattice)
+        terms.append(term)
     terms += extra_terms(cfg)
     terms += list(overrides.get("terms", []) or [])
 
-    kind, clamp = cfg.bc.kind, cfg.bc.get("clamp", "penalty")
-    if kind not in _config.BC_KINDS:
-        raise ValueError(f"bc.kind must be one of {_config.BC_KINDS}, got {kind!r}")
-    if clamp not in _config.CLAMPS:
-        raise ValueError(f"bc.clamp must be one of {_config.CLAMPS}, got {clamp!r}")
+    bc = cfg.get("bc")
     boundary = []
-    if kind in ("clamped", "clamped_pinned"):
-        boundary.append(Clamped(mat["c3"]) if clamp == "penalty" else ClampedJoint())
-    if kind in ("pinned", "clamped_pinned"):
-        boundary.append(Pinned(mat["c3"], twist=twist))
+    pinned = False
+    for name, node in ((bc.get("conditions") if bc is not None else None) or {}).items():
+        if node is None:
+            continue
+        cond = _instantiate(node, f"bc.conditions.{name}", **_symbol_kwargs(node, symbols))
+        if not isinstance(cond, BoundaryCondition):
+            raise ConfigError(f"bc.conditions.{name}._target_",
+                              f"{node._target_} made a {type(cond).__name__}, not a BoundaryCondition")
+        pinned = pinned or isinstance(cond, Pinned)
+        boundary.append(cond)
+    twist = overrides.get("twist", bc.get("twist", 0.0) if bc is not None else 0.0)
+    if _nonzero(twist) and not pinned:
+        raise ConfigError("bc.twist", "turns the pinned end: it needs a pinned end (bc=pinned, clamped_pinned "
+                                      "or joint_pinned)")
     dtype = overrides.get("dtype") or _dtype(cfg)
     return Model(lattice, terms, boundary=boundary, skip_zero=True, dtype=dtype)
 
@@ -252,6 +327,26 @@ class ProgressLog:
                           _fmt(info.grad_rms), info.evaluations, info.elapsed)
 
 
+def library_method(method) -> str:
+    """The ``method`` to hand :func:`torchbundle.minimize` for ``solver.method``.
+
+    TEMPORARY MAPPING (the one place; remove it when ``tb.minimize`` takes
+    ``method="auto"`` and ``"newton"``): while the library's ``minimize``
+    defaults to ``"lbfgs"`` (it has no ``auto``), ``auto`` runs ``lbfgs``
+    and is logged as such; ``newton`` is refused with the methods there are.
+    """
+    import inspect
+
+    method = str(_config.plain(method))
+    has_auto = inspect.signature(minimize).parameters["method"].default == "auto"
+    if has_auto or method not in ("auto", "newton"):
+        return method
+    if method == "auto":
+        return "lbfgs"
+    raise ConfigError("solver.method", f"{method!r} is not in this torchbundle's minimize yet; "
+                                       f"use auto, lbfgs, scipy or batched")
+
+
 def solve_scene(cfg, model: Model | None = None, q0: torch.Tensor | None = None,
                 callback: Callable | None = None) -> Result:
     """Minimise the scene of ``cfg`` from ``model.initial_state(cfg.seed)``
@@ -263,13 +358,32 @@ def solve_scene(cfg, model: Model | None = None, q0: torch.Tensor | None = None,
         q0 = model.initial_state(int(cfg.seed), amplitude=float(s.get("amplitude", 0.05)))
     if callback is None:
         callback = ProgressLog(s.get("log_every", 1000), s.get("log_seconds", 5.0))
+    asked = str(_config.plain(s.method))
+    method = library_method(asked)
+    shown = method if method == asked else f"{method} (solver.method={asked} runs {method} in this version)"
     log.info("solving %s: %s lattice, F=%d, n=%d, terms %s, method %s, gtol %g", cfg.get("name", "scene"),
              model.lattice.kind, model.lattice.num_filaments, model.lattice.n,
-             [t.name for t in model.terms], s.method, s.gtol)
-    return minimize(model, q0, method=s.method, gtol=float(s.gtol), max_iter=int(s.max_iter),
+             [t.name for t in model.terms], shown, s.gtol)
+    return minimize(model, q0, method=method, gtol=float(s.gtol), max_iter=int(s.max_iter),
                     time_limit=None if s.time_limit is None else float(s.time_limit),
-                    history_size=int(s.get("history_size", 10)), coordinates=str(s.get("coordinates", "edges")),
-                    callback=callback)
+                    history_size=int(s.get("history_size", 10)),
+                    coordinates=str(_config.plain(s.get("coordinates", "edges"))), callback=callback)
+
+
+def result_status(result: Result):
+    """``(status, stable, min_eigenvalue)`` of a result: ``status`` is
+    ``converged``, ``not_converged`` or ``saddle`` (a list for a batch).
+    Read from ``result.status``/``.stable``/``.min_eigenvalue`` where the
+    solver gives them; else (no certificate) from ``result.converged``, with
+    ``stable`` and ``min_eigenvalue`` None."""
+    stable = _plain(getattr(result, "stable", None))
+    min_eig = _plain(getattr(result, "min_eigenvalue", None))
+    status = getattr(result, "status", None)
+    if status is None:
+        conv = _plain(result.converged)
+        to = lambda c: "converged" if c else "not_converged"  # noqa: E731
+        status = [to(c) for c in conv] if isinstance(conv, list) else to(conv)
+    return status, stable, min_eig
 
 
 # -- outputs ----------------------------------------------------------------
@@ -297,9 +411,14 @@ def _plain(v):
     return v
 
 
-def summary_record(cfg, model: Model, result: Result) -> dict:
-    """The ``summary.json`` record of a solve: energy breakdown, outcome, and
-    the main config values (flat enough for :mod:`torchbundle.collect`)."""
+def summary_record(cfg, model: Model, result: Result, chash: str | None = None) -> dict:
+    """The ``summary.json`` record of a solve: energy breakdown, outcome
+    (``status``: converged, not_converged or saddle; ``stable``,
+    ``min_eigenvalue``: the stability certificate, None when the solver gave
+    none), and the main config values (flat enough for
+    :mod:`torchbundle.app.collect`). ``chash``: the run's :func:`config_hash`
+    (computed here when not given)."""
+    status, stable, min_eig = result_status(result)
     def section(name):
         node = cfg.get(name)
         return OmegaConf.to_container(node, resolve=True, throw_on_missing=False) if node is not None else {}
@@ -310,6 +429,9 @@ def summary_record(cfg, model: Model, result: Result) -> dict:
         "label": None,
         "energy": _plain(result.energy),
         "energies": {k: _plain(v) for k, v in result.energies.items()},
+        "status": status,
+        "stable": stable,
+        "min_eigenvalue": min_eig,
         "converged": _plain(result.converged),
         "grad_rms": _plain(result.grad_rms),
         "iterations": _plain(result.iterations),
@@ -317,27 +439,33 @@ def summary_record(cfg, model: Model, result: Result) -> dict:
         "wall_time": float(result.wall_time),
         "message": result.message,
         "method": result.method,
-        "lattice": section("lattice"),
+        "lattice": {"kind": model.lattice.kind, **section("lattice")},
         "num_filaments": model.lattice.num_filaments,
         "loads": section("loads"),
         "material": section("material"),
         "bc": section("bc"),
         "seed": cfg.get("seed"),
-        "dtype": cfg.get("dtype", "float64"),
+        "dtype": str(_config.plain(cfg.get("dtype", "float64"))),
         "threads": torch.get_num_threads(),
         "measures": {},
-        "config_hash": config_hash(cfg),
+        "config_hash": chash if chash is not None else config_hash(cfg),
         "version": __version__,
     }
 
 
-def write_outputs(outdir, cfg, model: Model, result: Result, extra: dict | None = None) -> dict:
+def write_outputs(outdir, cfg, model: Model, result: Result, extra: dict | None = None,
+                  chash: str | None = None) -> dict:
     """Write a solve's files into ``outdir``; ``summary.json`` goes last.
 
     ``extra`` is merged into the summary record (e.g. ``label``, ``measures``).
     Returns a dict of the paths written (``result``, ``vtm``, ``side_png``,
     ``end_png``, ``summary``).
     """
+    return _write_outputs(outdir, cfg, model, result, extra, chash)[0]
+
+
+def _write_outputs(outdir, cfg, model, result, extra=None, chash=None) -> tuple[dict, dict]:
+    """:func:`write_outputs`, returning the paths and the summary record written."""
     from .. import render
 
     outdir = Path(outdir)
@@ -349,14 +477,17 @@ def write_outputs(outdir, cfg, model: Model, result: Result, extra: dict | None 
     paths["result"] = save_solve(outdir / "result.npz", model, result, config_yaml(cfg))
     q = result.q
     if q.ndim == 3:
-        paths["vtm"] = render.write_vtm(outdir / "bundle.vtm", model, q)
         r = cfg.get("render")
+        if _has_render():
+            paths["vtm"] = render.write_vtm(outdir / "bundle.vtm", model, q)
+        else:
+            log.warning("no bundle.vtm: PyVista is not installed (pip install 'torchbundle[render]')")
         if r is not None and r.enabled:
             paths.update(render.render_views(
-                model, q, outdir, field=r.field, hide_stiff_in_end_view=r.hide_stiff_in_end_view, cmap=r.cmap,
+                model, q, outdir, field=str(_config.plain(r.field)), hide_stiff_in_end_view=r.hide_stiff_in_end_view, cmap=r.cmap,
                 stiff_opacity=r.stiff_opacity, tube_radius=r.tube_radius, side_size=tuple(r.side_size),
                 end_size=tuple(r.end_size)))
-    summary = summary_record(cfg, model, result)
+    summary = summary_record(cfg, model, result, chash)
     from ..analysis import classify  # the behaviour label and the measures behind it
 
     cls = classify(model, q)
@@ -367,24 +498,122 @@ def write_outputs(outdir, cfg, model: Model, result: Result, extra: dict | None 
         summary.update(extra)
     summary["files"] = {k: p.name for k, p in paths.items()}
     paths["summary"] = write_json(outdir / "summary.json", summary)
-    return paths
+    return paths, summary
 
 
 # -- the run ----------------------------------------------------------------
+def _has_render() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("pyvista") is not None
+
+
+#: A scene's name is one path component of these characters (it names folders).
+_NAME_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789._+=,-@")
+
+
+def _resume_mode(cfg) -> str:
+    v = cfg.get("resume", True)
+    if isinstance(v, bool):
+        return "converged" if v else "off"
+    text = str(v).strip().lower()
+    modes = {"true": "converged", "converged": "converged", "false": "off", "off": "off", "all": "all"}
+    if text not in modes:
+        raise ConfigError("resume", f"must be true (skip converged complete runs), all (skip any complete run) "
+                                    f"or false (rerun), got {v!r}")
+    return modes[text]
+
+
+def _positive(s, key, kind=float, allow_none=False, low=0.0, strict=True):
+    v = s.get(key)
+    if v is None and allow_none:
+        return
+    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v)) and (
+        float(v) > low if strict else float(v) >= low)
+    if kind is int:
+        ok = ok and float(v) == int(v)
+    if not ok:
+        what = {True: "> ", False: ">= "}[strict]
+        raise ConfigError(f"solver.{key}", f"must be {'an integer' if kind is int else 'a finite number'} "
+                                           f"{what}{low:g}{' or null' if allow_none else ''}, got {v!r}")
+
+
+def validate(cfg) -> Model | None:
+    """Check every value of ``cfg`` that can be checked before a run, and
+    raise :class:`ConfigError` (a ValueError naming the key and what is
+    allowed) on the first bad one: the name, threads, resume, the solver and
+    render settings, and the scene itself (built: every range the library
+    checks, named by config key, and compatibility such as a radial pinch on
+    a cartesian lattice). Writes nothing. Returns the scene's Model (None for
+    an analysis job, whose ``params`` the job checks)."""
+    if not isinstance(cfg, DictConfig):
+        raise TypeError(f"cfg must be an OmegaConf DictConfig, got {type(cfg).__name__}")
+    name = str(cfg.get("name", "scene"))
+    if not name or name in (".", "..") or not set(name) <= _NAME_CHARS:
+        raise ConfigError("name", f"must be one folder name of letters, digits and . _ + = , - @ "
+                                  f"(no / or ..), got {name!r}")
+    threads = cfg.get("threads", 1)
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ConfigError("threads", f"must be an integer >= 1, got {threads!r}")
+    _resume_mode(cfg)
+    job = cfg.get("job", "solve")
+    if job != "solve":
+        from hydra.utils import get_method
+
+        try:
+            get_method(job)
+        except Exception as exc:
+            raise ConfigError("job", f"cannot import {job!r} ({exc}); give 'solve' or a dotted path "
+                                     f"pkg.module.fn to fn(cfg, outdir) -> dict") from None
+        return None
+    s = cfg.solver
+    method = library_method(s.method)
+    _positive(s, "gtol")
+    _positive(s, "max_iter", int, low=1, strict=False)
+    _positive(s, "time_limit", allow_none=True)
+    _positive(s, "history_size", int, low=1, strict=False)
+    _positive(s, "amplitude", strict=False)
+    _positive(s, "log_every", int, low=1, strict=False)
+    _positive(s, "log_seconds")
+    coords = str(_config.plain(s.get("coordinates", "edges")))
+    if coords != "edges" and method != "scipy":
+        raise ConfigError("solver.coordinates", f"{coords} is supported by solver.method=scipy only, "
+                                                f"got solver.method={_config.plain(s.method)}")
+    r = cfg.get("render")
+    if r is not None and r.enabled:
+        if not _has_render():
+            raise ConfigError("render", "renders need PyVista: pip install 'torchbundle[render]' (or render=off)")
+        from ..render import check_options
+
+        try:
+            check_options(**{k: _config.plain(v) for k, v in
+                             OmegaConf.to_container(r, resolve=True).items()})
+        except ValueError as exc:
+            msg = str(exc)
+            key = msg.split(" ", 1)[0]
+            raise ConfigError(key, msg.split(" ", 1)[1] if key.startswith("render.") else msg) from None
+    return build_model(cfg)
+
+
 def output_dir(cfg, outdir=None) -> Path:
-    """``outdir``, else ``cfg.outdir``, else Hydra's run directory."""
+    """``outdir``, else ``cfg.outdir``, else Hydra's run directory. A
+    multirun refuses ``cfg.outdir``: every scene would share the one folder."""
     if outdir is not None:
         return Path(outdir)
-    if cfg.get("outdir"):
-        return Path(cfg.outdir)
     from hydra.core.hydra_config import HydraConfig
 
-    if HydraConfig.initialized():
+    hydra_on = HydraConfig.initialized()
+    if cfg.get("outdir"):
+        if hydra_on and str(HydraConfig.get().mode) == "RunMode.MULTIRUN":
+            raise ConfigError("outdir", "a multirun puts each scene in its own folder under hydra.sweep.dir; "
+                                        "outdir would make every scene share one (use hydra.sweep.dir=...)")
+        return Path(cfg.outdir)
+    if hydra_on:
         return Path(HydraConfig.get().runtime.output_dir)
     raise ValueError("outdir: not inside a Hydra run; pass outdir=... or set the cfg key outdir")
 
 
-def _complete(outdir: Path, cfg) -> dict | None:
+def _complete(outdir: Path, cfg, chash: str, mode: str) -> dict | None:
     import json
 
     p = outdir / "summary.json"
@@ -394,7 +623,7 @@ def _complete(outdir: Path, cfg) -> dict | None:
         s = json.loads(p.read_text())
     except (OSError, ValueError):
         return None
-    if s.get("config_hash") != config_hash(cfg):
+    if not isinstance(s, dict) or s.get("config_hash") != chash:
         log.warning("%s holds a run of a different config: redoing it", outdir)
         return None
     files = s.get("files") or {}
@@ -407,43 +636,65 @@ def _complete(outdir: Path, cfg) -> dict | None:
 
         try:
             load_result(outdir / files["result"])
-        except ValueError as exc:
+        except (ValueError, KeyError, OSError) as exc:
             log.warning("%s: redoing the scene: %s", outdir, exc)
             return None
+    status = s.get("status", "converged" if s.get("converged", True) else "not_converged")
+    statuses = status if isinstance(status, list) else [status]
+    if mode == "converged" and s.get("job", "solve") == "solve" and any(x != "converged" for x in statuses):
+        log.warning("%s holds a complete run whose status is %s: re-running it (resume=all skips it)",
+                    outdir, status)
+        return None
     return s
+
+
+def _status_warning(status, stable, min_eig, result) -> str | None:
+    statuses = status if isinstance(status, list) else [status]
+    bad = [i for i, x in enumerate(statuses) if x != "converged"]
+    if not bad:
+        return None
+    if not isinstance(status, list):
+        if status == "saddle":
+            return f"the solve ended at a saddle, not a minimum (lowest Hessian eigenvalue {_fmt(min_eig)})"
+        return f"the solve did not converge: {result.message}"
+    return f"{len(bad)} of {len(statuses)} scenes did not end at a converged minimum: " + ", ".join(
+        f"scene {i} {statuses[i]}" for i in bad[:8]) + (" ..." if len(bad) > 8 else "")
 
 
 def run(cfg, outdir=None) -> dict:
     """Run one scene (or ``cfg.job``) and write its outputs; returns the summary.
 
+    Every value is checked (:func:`validate`) before anything is written.
     ``outdir``: the output directory (default ``cfg.outdir``, else Hydra's
-    run directory).
+    run directory). Temporary files a killed run left in it are removed.
+    An unconverged or saddle result still completes (exit status 0): its
+    last log line is a WARNING and ``summary.json`` has ``status``
+    ``not_converged`` or ``saddle``; ``resume=true`` re-runs it next time.
     """
     if not isinstance(cfg, DictConfig):
         raise TypeError(f"cfg must be an OmegaConf DictConfig, got {type(cfg).__name__}")
-    threads = int(cfg.get("threads", 1))
-    if threads < 1:
-        raise ValueError(f"threads must be >= 1, got {threads}")
-    torch.set_num_threads(threads)
+    model = validate(cfg)
     out = output_dir(cfg, outdir)
-    out.mkdir(parents=True, exist_ok=True)
-    if cfg.get("resume", True):
-        done = _complete(out, cfg)
+    mode = _resume_mode(cfg)
+    chash = config_hash(cfg)  # once a run
+    torch.set_num_threads(int(cfg.get("threads", 1)))
+    if mode != "off" and out.is_dir():
+        done = _complete(out, cfg, chash, mode)
         if done is not None:
             log.info("skipping %s: a complete result is already in %s (resume=false reruns it)",
                      cfg.get("name", "scene"), out)
             done["skipped"] = True
             return done
+    out.mkdir(parents=True, exist_ok=True)
+    removed = remove_stale_temporaries(out)
+    if removed:
+        log.info("removed %d temporary file(s) a killed run left in %s", len(removed), out)
 
     job = cfg.get("job", "solve")
     if job != "solve":
         from hydra.utils import get_method
 
-        try:
-            fn = get_method(job)
-        except Exception as exc:
-            raise ValueError(f"job: cannot import {job!r} ({exc}); give 'solve' or a dotted path "
-                             f"pkg.module.fn to fn(cfg, outdir) -> dict") from None
+        fn = get_method(job)
         t0 = time.perf_counter()
         (out / "summary.json").unlink(missing_ok=True)  # any summary.json after the job is the job's own
         record = fn(cfg, out)
@@ -461,28 +712,26 @@ def run(cfg, outdir=None) -> dict:
         record.setdefault("name", cfg.get("name", "scene"))
         record.setdefault("job", job)
         record.setdefault("wall_time", time.perf_counter() - t0)
-        record["config_hash"] = config_hash(cfg)
+        record["config_hash"] = chash
         write_json(summary, record)
         log.info("job %s done in %.1f s; summary %s", job, record["wall_time"], summary)
         return record
 
     render_cfg = cfg.get("render")
     if render_cfg is not None and render_cfg.enabled:
-        from ..render import check_options, offscreen_backend
+        from ..render import offscreen_backend
 
-        # Fail before the solve, not after it, on a bad option or no off-screen OpenGL.
-        check_options(**OmegaConf.to_container(render_cfg, resolve=True))
-        offscreen_backend()
-    model = build_model(cfg)
+        offscreen_backend()  # fail before the solve, not after it, without off-screen OpenGL
     result = solve_scene(cfg, model)
-    paths = write_outputs(out, cfg, model, result)
+    paths, summary = _write_outputs(out, cfg, model, result, chash=chash)
     breakdown = ", ".join(f"{k} {_fmt(v)}" for k, v in result.energies.items())
     files = ", ".join(f"{k} {p}" for k, p in paths.items() if k != "summary")
-    import json
-
-    summary = json.loads(paths["summary"].read_text())
     label = f"; label {summary['label']}" if summary.get("label") is not None else ""
-    log.info("done: energy %s (%s); converged %s after %s iterations (%s), %.1f s%s; files: %s; summary %s",
-             _fmt(result.energy), breakdown, _fmt(result.converged), _fmt(result.iterations), result.message,
+    log.info("done: energy %s (%s); status %s after %s iterations (%s), %.1f s%s; files: %s; summary %s",
+             _fmt(result.energy), breakdown, summary["status"], _fmt(result.iterations), result.message,
              result.wall_time, label, files, paths["summary"])
+    warning = _status_warning(summary["status"], summary["stable"], summary["min_eigenvalue"], result)
+    if warning:
+        log.warning("%s: %s (status %s in %s)", cfg.get("name", "scene"), warning, summary["status"],
+                    paths["summary"])
     return summary

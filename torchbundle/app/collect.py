@@ -4,6 +4,10 @@
 walks ``DIR`` for ``summary.json`` files (one a scene), flattens each record
 (nested keys joined with dots: ``loads.nx``, ``energies.bending``) and writes
 one row a scene, columns in first-seen order, to ``DIR/summary.csv`` by default.
+Each row carries the scene's ``status`` (converged, not_converged, saddle) and
+``stable`` where its summary has them. A bad folder exits 2, a write that
+fails (read-only folder, full disk) exits 1, each with one line naming the
+path and the cause.
 """
 from __future__ import annotations
 
@@ -69,6 +73,10 @@ def main(argv=None) -> int:
     except ValueError as exc:
         print(f"torchbundle-collect: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a read-only folder, a full disk: one line naming the path and the cause
+        where = args.output or Path(args.root) / "summary.csv"
+        print(f"torchbundle-collect: cannot write {where}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
     print(f"{len(rows)} scenes -> {out}")
     return 0
 

@@ -1,49 +1,127 @@
 """Typed schemas of the command line's configuration, in Hydra's ConfigStore.
 
 ``conf/config.yaml`` starts its defaults list with ``torchbundle_schema``
-(:class:`Config`), so every group option and override is merged into these
-dataclasses: ``lattice.n=abc`` or a misspelt key fails at start-up with
-Hydra's own message, not deep inside a solve.
+(:class:`Config`), and each lattice option with its own schema
+(``lattice/<kind>_schema``), so every group option and override is merged
+into these dataclasses: ``lattice.n=abc``, a misspelt key or a value outside
+a fixed set of choices (the :class:`enum.Enum` fields: ``solver.method``,
+``solver.coordinates``, ``render.field``, ``dtype``) fails at start-up with
+the key and the allowed values, before any folder is made
+(:mod:`torchbundle.app.main`). Ranges and scene compatibility are checked by
+:func:`torchbundle.app.cli.validate`.
 
-The values of a scene (material, lattice sizes, loads) live in the YAML
-files under ``conf/``, once; the schema marks the ones every scene must
-set as required (``???``) and gives neutral defaults (zero loads, unit
-widths) for the rest.
+The scene is built by Hydra's ``instantiate``: the lattice node, each of
+``scene_terms`` and each of ``bc.conditions`` is a ``_target_`` node. The
+values of a scene (material, lattice sizes, loads) live once in the YAML
+files under ``torchbundle/conf``: the term catalogue
+(``conf/term_catalogue/``) interpolates ``material.*`` and ``loads.*``, so
+``material.b_int=0.02`` reaches ``Bending``.
 """
 from __future__ import annotations
 
 import dataclasses
+import enum
 from dataclasses import dataclass
 from typing import Any, Dict, List, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
+
+class _Choice(str, enum.Enum):
+    """A fixed set of string values; formats as its value (``f"{m}"`` is ``lbfgs``)."""
+
+    def __str__(self) -> str:
+        return str(self.value)
+
+    __format__ = str.__format__
+
+
+class SolverMethod(_Choice):
+    auto = "auto"
+    newton = "newton"
+    lbfgs = "lbfgs"
+    scipy = "scipy"
+    batched = "batched"
+
+
+class Coordinates(_Choice):
+    edges = "edges"
+    joints = "joints"
+
+
+class RenderField(_Choice):
+    curvature = "curvature"
+    displacement = "displacement"
+    radial_displacement = "radial_displacement"
+    x = "x"
+
+
+class DType(_Choice):
+    float64 = "float64"
+    float32 = "float32"
+
+
+def plain(v):
+    """The value of a choice (a config's Enum member), else ``v``."""
+    return v.value if isinstance(v, enum.Enum) else v
+
+
 LATTICE_KINDS = ("cartesian", "axisymmetric", "triangulated", "hexagonal")
-BC_KINDS = ("clamped", "pinned", "clamped_pinned")
-CLAMPS = ("penalty", "joint")
-DTYPES = ("float64", "float32")
+DTYPES = tuple(d.value for d in DType)
 
 
 @dataclass
-class LatticeConfig:
-    """The cross-section (MODEL.md §2). ``l`` rows/rings by ``m`` columns/angles,
-    ``n`` edges of a filament, ``length`` L. ``width``/``height`` are read by the
-    Cartesian lattice, ``radius`` by the axisymmetric one, ``points_file`` (a CSV
-    of ``y, z`` rows, optionally a third 0/1 ``stiff`` column) by the triangulated one,
-    ``rings`` and ``spacing`` by the hexagonal one (``1 + 3 rings (rings + 1)`` filaments)."""
+class CartesianLatticeConfig:
+    """``torchbundle.CartesianLattice``: ``l`` rows (z) by ``m`` columns (y), ``n``
+    edges a filament, length ``length``, cross-section ``width`` x ``height``."""
 
-    kind: str = MISSING
+    _target_: str = MISSING
     l: int = MISSING
     m: int = MISSING
     n: int = MISSING
     length: float = MISSING
     width: float = 1.0
     height: float = 1.0
+
+
+@dataclass
+class AxisymmetricLatticeConfig:
+    """``torchbundle.AxisymmetricLattice``: ``l`` rings of ``m`` filaments, radius ``radius``."""
+
+    _target_: str = MISSING
+    l: int = MISSING
+    m: int = MISSING
+    n: int = MISSING
+    length: float = MISSING
     radius: float = 1.0
-    points_file: Optional[str] = None
+
+
+@dataclass
+class TriangulatedLatticeConfig:
+    """``torchbundle.TriangulatedLattice`` of the ``y, z`` (optionally ``stiff``)
+    rows of the CSV ``points_file`` (:func:`torchbundle.app.cli.triangulated_lattice`)."""
+
+    _target_: str = MISSING
+    points_file: str = MISSING
+    n: int = MISSING
+    length: float = MISSING
+
+
+@dataclass
+class HexagonalLatticeConfig:
+    """``torchbundle.HexagonalLattice``: a centre filament and ``rings`` rings,
+    ``1 + 3 rings (rings + 1)`` filaments ``spacing`` apart."""
+
+    _target_: str = MISSING
     rings: int = 2
+    n: int = MISSING
+    length: float = MISSING
     spacing: float = 1.0
+
+
+LATTICE_SCHEMAS = {"cartesian": CartesianLatticeConfig, "axisymmetric": AxisymmetricLatticeConfig,
+                   "triangulated": TriangulatedLatticeConfig, "hexagonal": HexagonalLatticeConfig}
 
 
 @dataclass
@@ -63,7 +141,9 @@ class LoadsConfig:
 class MaterialConfig:
     """Stiffnesses and penalties (MODEL.md §3–4): bending ``b_int``/``b_ext``,
     springs ``k`` (diagonals ``k_diag``, default ``k``), non-overlap ``c1``,
-    ``c2`` (``signed`` tetrahedron volumes), end penalty ``c3``."""
+    ``c2`` (``signed`` tetrahedron volumes), end penalty ``c3``. The one
+    source of these defaults is ``conf/config.yaml``; the term catalogue
+    interpolates them."""
 
     b_int: float = MISSING
     b_ext: float = MISSING
@@ -77,27 +157,32 @@ class MaterialConfig:
 
 @dataclass
 class BCConfig:
-    """Far-end conditions (MODEL.md §4). ``kind``: clamped, pinned or
-    clamped_pinned. ``clamp``: ``penalty`` (the thesis's ``Clamped(c3)``) or
-    ``joint`` (``ClampedJoint``, O(1/n²) Euler loads). ``twist``: the pinned
-    end cross-section's prescribed rotation angle about +x (radians)."""
+    """Far-end conditions (MODEL.md §4): ``conditions``, a mapping of
+    ``_target_`` nodes (boundary conditions) from the term catalogue; the
+    ``bc`` option names the set (``clamped``, ``pinned``, ``clamped_pinned``,
+    ``joint``, ``joint_pinned``; ``joint`` is ``ClampedJoint``, O(1/n²) Euler
+    loads). ``twist``: the pinned end cross-section's prescribed rotation
+    angle about +x (radians). ``kind``: the option's name (recorded in
+    ``summary.json``; not used to build)."""
 
     kind: str = MISSING
-    clamp: str = "penalty"
     twist: float = 0.0
+    conditions: Dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
 @dataclass
 class SolverConfig:
     """:func:`torchbundle.minimize` settings (MODEL.md §5), and how often the
-    progress is logged (every ``log_every`` iterations or ``log_seconds``)."""
+    progress is logged (every ``log_every`` iterations or ``log_seconds``).
+    ``time_limit``: none by default (a run is never cut short by the clock
+    unless asked)."""
 
-    method: str = "lbfgs"
+    method: SolverMethod = SolverMethod.auto
     gtol: float = 1e-5
     max_iter: int = 10000
     time_limit: Optional[float] = None
     history_size: int = 10
-    coordinates: str = "edges"  # or "joints" (method scipy): see torchbundle.minimize
+    coordinates: Coordinates = Coordinates.edges  # joints: method scipy only, see torchbundle.minimize
     amplitude: float = 0.05
     log_every: int = 1000
     log_seconds: float = 5.0
@@ -112,7 +197,7 @@ class RenderConfig:
     (thesis Figure 6.4). ``tube_radius`` None: a fraction of the spacing."""
 
     enabled: bool = True
-    field: str = "curvature"
+    field: RenderField = RenderField.curvature
     hide_stiff_in_end_view: bool = True
     cmap: str = "viridis"
     stiff_opacity: float = 0.35
@@ -125,13 +210,18 @@ class RenderConfig:
 class Config:
     """The whole run. ``job``: ``"solve"`` solves the scene; anything else is a
     dotted path to ``fn(cfg, outdir: pathlib.Path) -> dict`` that runs instead
-    (an analysis job), with free-form ``params``. ``terms``: extra energy
-    terms, each a ``{_target_: pkg.MyTerm, ...}`` node instantiated by Hydra and
-    appended to the model. ``resume``: skip a scene whose ``summary.json``
-    (a complete run of the same config) is already in its output dir.
-    ``outdir``: where outputs go when there is no Hydra run dir (tests)."""
+    (an analysis job), with free-form ``params``. ``scene_terms``: the
+    built-in energy terms, ``_target_`` nodes from the term catalogue (a term
+    whose coefficients are all zero is left out). ``terms``: extra energy
+    terms, each a ``{_target_: pkg.MyTerm, ...}`` node instantiated by Hydra
+    and appended to the model. ``resume``: ``true`` skips a scene whose
+    ``summary.json`` (a complete run of the same config) is in its output
+    dir and whose status is ``converged``, and re-runs it otherwise; ``all``
+    skips any complete run, converged or not; ``false`` re-runs every scene.
+    ``outdir``: where outputs go when there is no Hydra run dir (tests; a
+    multirun refuses it). ``name``: the scene's name, one path component."""
 
-    lattice: LatticeConfig = dataclasses.field(default_factory=LatticeConfig)
+    lattice: Any = MISSING
     loads: LoadsConfig = dataclasses.field(default_factory=LoadsConfig)
     material: MaterialConfig = dataclasses.field(default_factory=MaterialConfig)
     bc: BCConfig = dataclasses.field(default_factory=BCConfig)
@@ -139,12 +229,13 @@ class Config:
     render: RenderConfig = dataclasses.field(default_factory=RenderConfig)
     seed: int = 0
     name: str = "scene"
-    dtype: str = "float64"
+    dtype: DType = DType.float64
     job: str = "solve"
     params: Dict[str, Any] = dataclasses.field(default_factory=dict)
+    scene_terms: Dict[str, Any] = dataclasses.field(default_factory=dict)
     terms: List[Any] = dataclasses.field(default_factory=list)
     threads: int = 1
-    resume: bool = True
+    resume: Any = True
     outdir: Optional[str] = None
 
 
@@ -155,7 +246,7 @@ def scene_dirname(overrides: str, limit: int = 120) -> str:
     """A sweep job's folder name from Hydra's ``override_dirname``: ``/`` made
     ``_`` (no nested folders), and a long name cut and ended by a hash of the
     whole, so it stays unique, stable between reruns (resume) and within the
-    file system's 255-byte limit. Used as ``${tb_dirname:...}`` in conf/config.yaml."""
+    file system's 255-byte limit. Used as ``${tb_dirname:...}`` in torchbundle/conf/config.yaml."""
     import hashlib
 
     name = str(overrides).replace("/", "_") or "default"
@@ -173,6 +264,8 @@ def register() -> ConfigStore:
         OmegaConf.register_new_resolver("tb_dirname", scene_dirname)
     cs = ConfigStore.instance()
     cs.store(name=SCHEMA_NAME, node=Config)
+    for kind, node in LATTICE_SCHEMAS.items():
+        cs.store(group="lattice", name=f"{kind}_schema", node=node)
     return cs
 
 

@@ -1,12 +1,26 @@
 # torchbundle command line: `python -m torchbundle [group=option] [key=value ...]`.
-# The schema (torchbundle/config.py) types every key; the values below and in
-# the group files are the defaults of a scene, recorded once.
+# The schema (torchbundle/app/config.py) types every key; the values below and in
+# the group files are the defaults of a scene, recorded once (the term catalogue
+# interpolates material.* and loads.*).
+#
+# Your own configs: add a folder to the search path, e.g.
+#   python -m torchbundle 'hydra.searchpath=[file:///abs/path/myconf]' experiment=my_scene
+# finds myconf/experiment/my_scene.yaml (and myconf/lattice/..., etc.) beside these.
 defaults:
   - torchbundle_schema
   - lattice: axisymmetric
   - bc: clamped_pinned
-  - solver: lbfgs
+  - solver: auto
   - render: "on"
+  # The scene's built-in energy terms, instantiated from the catalogue; a term whose
+  # coefficients are all zero (an absent load) is left out of the model.
+  - term_catalogue@scene_terms.bending: bending
+  - term_catalogue@scene_terms.springs: springs
+  - term_catalogue@scene_terms.non_overlap: non_overlap
+  - term_catalogue@scene_terms.axial: axial
+  - term_catalogue@scene_terms.pinch: pinch
+  - term_catalogue@scene_terms.radial_pinch: radial_pinch
+  - term_catalogue@scene_terms.rotation: rotation
   - _self_
   - experiment: null
 
@@ -39,6 +53,11 @@ hydra:
     # One folder per scene named by its overrides, so a rerun of the same
     # sweep into the same hydra.sweep.dir finds (and skips) finished scenes.
     subdir: ${tb_dirname:${hydra.job.override_dirname}}
+  job_logging:
+    handlers:
+      file:
+        # A folder that cannot hold the log (read-only, full) gets one warning, not a crash.
+        class: torchbundle.app.main.SafeFileHandler
   job:
     # The log file is <run dir>/torchbundle.log (not __main__.log).
     name: torchbundle

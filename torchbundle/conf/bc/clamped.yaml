@@ -1,2 +1,4 @@
 # Both end edges clamped along +x (MODEL.md §4, the thesis's penalty clamp).
+defaults:
+  - /term_catalogue@conditions.clamped: clamped
 kind: clamped

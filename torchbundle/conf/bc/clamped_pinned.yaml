@@ -1,2 +1,5 @@
 # Clamped and pinned together (MODEL.md §4).
+defaults:
+  - /term_catalogue@conditions.clamped: clamped
+  - /term_catalogue@conditions.pinned: pinned
 kind: clamped_pinned

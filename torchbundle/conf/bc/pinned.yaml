@@ -1,2 +1,4 @@
 # The end node keeps its cross-section position (MODEL.md §4, thesis 5.35).
+defaults:
+  - /term_catalogue@conditions.pinned: pinned
 kind: pinned

@@ -1,5 +1,10 @@
 # l concentric rings of m filaments (MODEL.md §2); ring l is the stiff sheath.
-kind: axisymmetric
+# Built by hydra.utils.instantiate; the keys are typed by the schema lattice/axisymmetric_schema.
+defaults:
+  - axisymmetric_schema
+  - _self_
+
+_target_: torchbundle.AxisymmetricLattice
 l: 5
 m: 15
 n: 12

@@ -1,5 +1,10 @@
 # l rows (z) by m columns (y) of filaments (MODEL.md §2); the outer frame is stiff.
-kind: cartesian
+# Built by hydra.utils.instantiate; the keys are typed by the schema lattice/cartesian_schema.
+defaults:
+  - cartesian_schema
+  - _self_
+
+_target_: torchbundle.CartesianLattice
 l: 5
 m: 5
 n: 12

@@ -2,5 +2,5 @@
 method: lbfgs
 gtol: 1.0e-5
 max_iter: 10000
-# Wall-clock limit (s) so the default scene finishes in about a minute.
-time_limit: 60.0
+# No wall-clock limit unless asked (solver.time_limit=SECONDS).
+time_limit: null

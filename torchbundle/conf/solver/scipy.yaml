@@ -2,7 +2,7 @@
 method: scipy
 gtol: 1.0e-5
 max_iter: 10000
-time_limit: 60.0
+time_limit: null
 # The variables of L-BFGS: edges (the angles q) or joints (the turn at each
 # joint; 2-4x fewer evaluations for one filament of n >= 64, slower on a bundle).
 coordinates: edges

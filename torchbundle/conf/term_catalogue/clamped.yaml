@@ -1,4 +1,4 @@
 # The thesis's penalty clamp on the first and last edges (MODEL.md §4).
-# A boundary condition: normally set through bc=..., listed here for completeness.
+# A boundary condition: the bc options (conf/bc/) place it under bc.conditions.
 _target_: torchbundle.Clamped
-c3: 1000.0
+c3: ${material.c3}

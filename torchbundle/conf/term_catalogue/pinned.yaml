@@ -1,5 +1,5 @@
 # Pinned far end (MODEL.md §4, thesis 5.35); twist turns the end cross-section (radians).
-# A boundary condition: normally set through bc=..., listed here for completeness.
+# A boundary condition: the bc options (conf/bc/) place it under bc.conditions.
 _target_: torchbundle.Pinned
-c3: 1000.0
-twist: 0.0
+c3: ${material.c3}
+twist: ${bc.twist}

@@ -1,0 +1,5 @@
+# ClampedJoint and pinned together (MODEL.md §4).
+defaults:
+  - /term_catalogue@conditions.clamped: clamped_joint
+  - /term_catalogue@conditions.pinned: pinned
+kind: joint_pinned
