@@ -342,3 +342,19 @@ def test_no_backend_switch_in_the_library():
             continue
         text = p.read_text()
         assert not re.search(r"matplotlib\.use\(|import matplotlib\.pyplot|from matplotlib import pyplot", text), p
+
+
+def test_a_user_config_folder_on_the_search_path(tmp_path, monkeypatch, capsys):
+    """hydra.searchpath adds a user's folder: its experiment is found beside
+    the packaged ones, and the start-up check passes it."""
+    (tmp_path / "myconf" / "experiment").mkdir(parents=True)
+    (tmp_path / "myconf" / "experiment" / "mine.yaml").write_text(
+        "# @package _global_\nname: mine\nloads:\n  nx: 0.123\n")
+    sp = f"hydra.searchpath=[file://{tmp_path / 'myconf'}]"
+    cfg = make_cfg(sp, "experiment=mine")
+    assert cfg.name == "mine" and cfg.loads.nx == 0.123
+    work = tmp_path / "work"
+    work.mkdir()
+    assert precheck(monkeypatch, work, sp, "experiment=mine", "render=off") is None
+    assert precheck(monkeypatch, work, sp, "experiment=mine", "lattice.n=1") == 2
+    assert "lattice.n: n must be >= 2" in capsys.readouterr().err

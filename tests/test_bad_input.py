@@ -233,7 +233,9 @@ def make_cfg(*overrides):
 @pytest.mark.parametrize("override, match", [
     ("loads.nx=abc", "Value 'abc' of type 'str' could not be converted to Float\n    full_key: loads.nx"),
     ("lattice.n=2.5", "Value '2.5' of type 'float' could not be converted to Integer\n    full_key: lattice.n"),
-    ("resume=maybe", "Value 'maybe' is not a valid bool"),
+    ("solver.method=bfgs", "Invalid value 'bfgs', expected one of [auto, newton, lbfgs, scipy, batched]"),
+    ("solver.coordinates=knots", "Invalid value 'knots', expected one of [edges, joints]"),
+    ("render.field=curv", "Invalid value 'curv', expected one of [curvature, displacement, radial_displacement, x]"),
     ("seed=abc", "could not be converted to Integer\n    full_key: seed"),
     ("loads.nxx=1", "Key 'nxx' not in 'LoadsConfig'\n    full_key: loads.nxx"),
     ("nonsense=1", "Key 'nonsense' not in 'Config'"),
@@ -249,6 +251,8 @@ def test_bad_override_type_or_unknown_key(override, match):
     assert match in str(info.value.__cause__)
     if "not in" in match:
         assert "To append to your config use +" in str(info.value)
+    elif "Invalid value" in match:
+        assert info.value.__cause__.full_key == override.split("=")[0]
 
 
 @pytest.mark.parametrize("overrides, err, match", [
@@ -263,13 +267,13 @@ def test_bad_override_type_or_unknown_key(override, match):
     (["loads.np=-inf"], ValueError, r"force \(N_p\) must be finite"),
     (["material.k=-1"], ValueError, r"k must be >= 0 \(a stiffness or penalty\)"),
     (["material.c2=nan"], ValueError, "c2 must be finite"),
-    (["solver.method=newton"], ValueError, "method must be one of"),
-    (["solver.gtol=-1"], ValueError, "gtol must be a positive number"),
-    (["solver.max_iter=0"], ValueError, "max_iter must be a positive integer"),
-    (["solver.time_limit=-5"], ValueError, "time_limit must be positive seconds"),
-    (["solver.history_size=0"], ValueError, "history_size must be a positive integer"),
-    (["solver.coordinates=knots"], ValueError, "coordinates must be one of"),
-    (["solver.coordinates=joints"], ValueError, r"coordinates='joints' is supported by method='scipy' only"),
+    (["solver.gtol=-1"], ValueError, r"solver.gtol: must be a finite number > 0, got -1"),
+    (["solver.max_iter=0"], ValueError, "solver.max_iter: must be an integer >= 1, got 0"),
+    (["solver.time_limit=-5"], ValueError, "solver.time_limit: must be a finite number > 0 or null, got -5"),
+    (["solver.history_size=0"], ValueError, "solver.history_size: must be an integer >= 1, got 0"),
+    (["solver.coordinates=joints"], ValueError, r"solver.coordinates: joints is supported by solver.method=scipy"),
+    (["resume=maybe"], ValueError, r"resume: must be true \(skip converged complete runs\), all"),
+    (["lattice=cartesian"], ValueError, r"loads.np: radial_pinch acts on the axisymmetric or triangulated"),
 ])
 def test_bad_config_values_fail_before_solving_and_write_nothing(overrides, err, match, tmp_path):
     """Values of the right type but outside their range stop the run before
@@ -301,19 +305,21 @@ def test_bad_rerun_leaves_a_complete_run_intact(tmp_path):
 
 
 def test_bad_command_line_exits_nonzero_with_the_reason(tmp_path):
-    """Through the real entry point: an unknown key fails with Hydra's reason
-    and a hint, and nothing is written."""
+    """Through the real entry point: an unknown key fails with the key and
+    the reason, in one line, exit status 2, and no run folder is made."""
     import os
     import subprocess
     import sys
 
-    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", HYDRA_FULL_ERROR="0")
+    from pathlib import Path
+
+    root = str(Path(__file__).resolve().parent.parent)
+    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", HYDRA_FULL_ERROR="0", PYTHONPATH=root)
     p = subprocess.run([sys.executable, "-m", "torchbundle", "loads.nxx=0.1", f"hydra.run.dir={tmp_path / 'run'}"],
-                       env=env, capture_output=True, text=True, timeout=300)
-    assert p.returncode != 0
-    assert "Could not override 'loads.nxx'" in p.stderr and "Key 'nxx' not in 'LoadsConfig'" in p.stderr
-    assert "+loads.nxx" in p.stderr
-    assert not (tmp_path / "run" / "summary.json").exists() and not (tmp_path / "run" / "result.npz").exists()
+                       env=env, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert p.returncode == 2
+    assert p.stderr.strip() == "torchbundle: error: loads.nxx: Key 'nxx' not in 'LoadsConfig'", p.stderr
+    assert not (tmp_path / "run").exists() and list(tmp_path.iterdir()) == []
 
 
 # -- result files ---------------------------------------------------------------------------

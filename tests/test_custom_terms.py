@@ -230,7 +230,13 @@ def test_conf_terms_catalogue_instantiates(path):
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
-    term = instantiate(OmegaConf.load(path))
+    # The catalogue interpolates the scene's material and loads (one source of
+    # defaults): resolve it against the packaged config.yaml's values.
+    conf = path.parent.parent
+    top = OmegaConf.load(conf / "config.yaml")
+    node = OmegaConf.merge({"material": {"k_diag": None, "signed": True, **top.material}, "loads": {**top.loads, "ny": 0.1}, "bc": {"twist": 0.0},
+                            "t": OmegaConf.load(path)})
+    term = instantiate(node.t)
     assert isinstance(term, tb.EnergyTerm) and term.name == path.stem
     lat = tb.CartesianLattice(3, 3, 3, 1.0) if term.name == "pinch" else tb.AxisymmetricLattice(2, 5, 3, 1.0)
     extra = [tb.Bending()] if term.name == "clamped_joint" else []

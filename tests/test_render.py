@@ -134,8 +134,10 @@ def test_bad_render_option_fails_a_run_before_the_solve(tmp_path, monkeypatch):
 
     called = []
     monkeypatch.setattr(cli, "solve_scene", lambda *a, **k: called.append(1))
-    with pytest.raises(ValueError, match="render.field must be one of"):
-        cli.run(make_cfg(*TINY, "render.field=stress"), outdir=tmp_path)
+    with pytest.raises(ValueError, match=r"render.stiff_opacity: must be in \[0, 1\], got 1.5"):
+        cli.run(make_cfg(*TINY, "render.stiff_opacity=1.5"), outdir=tmp_path)
+    with pytest.raises(ValueError, match=r"render.side_size: must be \[width, height\] of at least 16 pixels"):
+        cli.run(make_cfg(*TINY, "render.side_size=[8,8]"), outdir=tmp_path)
     assert not called
 
 

@@ -28,9 +28,10 @@ def test_all_fifteen_scenarios_are_there():
 def test_scenario_runs_end_to_end_at_reduced_size(scene, tmp_path):
     with initialize_config_dir(config_dir=str(CONF), version_base=None):
         full = compose(config_name="config", overrides=[f"experiment=thesis/{scene}"])
+        kind = cli.build_lattice(full).kind
         cfg = compose(config_name="config", overrides=[
-            f"experiment=thesis/{scene}", *REDUCED[full.lattice.kind], "lattice.n=6", "render=off",
-            "solver.max_iter=3000", "solver.time_limit=60", f"outdir={tmp_path}"])
+            f"experiment=thesis/{scene}", *REDUCED[kind], "lattice.n=6", "render=off",
+            "solver.max_iter=3000", f"outdir={tmp_path}"])
     assert cfg.name == scene
     s = cli.run(cfg)
     on_disk = json.loads((tmp_path / "summary.json").read_text())
@@ -43,7 +44,7 @@ def test_scenario_runs_end_to_end_at_reduced_size(scene, tmp_path):
     loads = full.loads
     assert (loads.nx != 0) == ("axial" in names)
     assert (loads.nrot != 0) == ("rotation" in names)
-    if full.lattice.kind == "cartesian":
+    if kind == "cartesian":
         assert (loads.ny != 0 or loads.nz != 0) == ("pinch" in names)
     else:
         assert (loads.np != 0) == ("radial_pinch" in names)

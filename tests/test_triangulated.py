@@ -197,7 +197,7 @@ def test_cross_section_experiment_builds_from_its_config(tmp_path):
         cfg = compose(config_name="config", overrides=[
             "experiment=cross_section/jittered_fascicle", "lattice.n=4", "solver.max_iter=20", "render=off",
             f"outdir={tmp_path}"])
-    assert cfg.lattice.kind == "triangulated"
+    assert cfg.lattice._target_ == "torchbundle.app.cli.triangulated_lattice"
     model = cli.build_model(cfg)
     assert model.lattice.num_filaments == 61 and model.lattice.n == 4
     summary = cli.run(cfg)

@@ -64,7 +64,8 @@ def own_measures(npz_path: Path, summary: dict) -> dict:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import measures
 
-    lat_cfg = OmegaConf.create({"lattice": summary["lattice"]})
+    # summary.json's lattice: the instantiated node (_target_ and its arguments) plus the kind it made.
+    lat_cfg = OmegaConf.create({"lattice": {k: v for k, v in summary["lattice"].items() if k != "kind"}})
     lattice = build_lattice(lat_cfg).to(torch.float64)
     x = torch.as_tensor(np.load(npz_path)["positions"], dtype=torch.float64)[None]
     row = measures.summary(x, lattice)[0]

@@ -3,13 +3,18 @@
 :func:`run` is a plain function of a composed config, so tests and other
 code call it too. The helpers :func:`build_lattice`, :func:`build_model`,
 :func:`solve_scene` and :func:`write_outputs` are the pieces analysis jobs
-(``job=pkg.module.fn``) reuse.
+(``job=pkg.module.fn``) reuse. :func:`validate` checks a config before
+anything is written (:class:`ConfigError` names the key); the scene is built
+by Hydra's ``instantiate`` of the config's ``_target_`` nodes.
 
 Every run writes, in its output directory: ``result.npz`` (q, nodes,
 energies, config, version; :func:`torchbundle.load_result` reads it),
-``bundle.vtm`` (ParaView), ``side.png`` and ``end.png`` (unless
-``render=off``), and last ``summary.json``, whose presence marks a complete
-run (``resume=true`` skips such a scene).
+``bundle.vtm`` (ParaView; with the render extra), ``side.png`` and
+``end.png`` (unless ``render=off``), and last ``summary.json``, whose
+presence marks a complete run. Its ``status`` is ``converged``,
+``not_converged`` or ``saddle``; a run that is not converged still exits 0
+(the run completed and its files are valid), ends its log with a WARNING,
+and is re-run by ``resume=true`` (``resume=all`` skips it).
 """
 from __future__ import annotations
 

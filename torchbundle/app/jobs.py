@@ -306,6 +306,7 @@ def twist_sweep(cfg, outdir: Path) -> dict:
     ``params.render_at`` (the nearest swept ones). Returns the summary record.
     """
     from ..twist import _angles, plot_torque, set_twist, sweep, torque
+    from . import cli
     from .cli import build_model
 
     outdir = Path(outdir)
@@ -319,7 +320,7 @@ def twist_sweep(cfg, outdir: Path) -> dict:
                  float(res.energy), float(torque(model, res.q)), bool(res.converged), int(res.iterations),
                  res.wall_time)
 
-    data = sweep(model, angles, q0, method=s.method, gtol=float(s.gtol), max_iter=int(s.max_iter),
+    data = sweep(model, angles, q0, method=cli.library_method(s.method), gtol=float(s.gtol), max_iter=int(s.max_iter),
                  time_limit=None if s.get("time_limit") is None else float(s.time_limit), callback=report)
     npz = outdir / "twist_sweep.npz"
     with atomic_write(npz, "wb") as f:
@@ -337,7 +338,7 @@ def twist_sweep(cfg, outdir: Path) -> dict:
             a = float(data["angle"][i])
             set_twist(model, a)
             paths = render_views(model, torch.as_tensor(data["q"][i], dtype=model.dtype), outdir,
-                                 field=cfg.render.field, prefix=f"twist_{a:.2f}_",
+                                 field=str(cli._config.plain(cfg.render.field)), prefix=f"twist_{a:.2f}_",
                                  hide_stiff_in_end_view=bool(cfg.render.hide_stiff_in_end_view))
             files.update({f"{k}_{a:.2f}": p.name for k, p in paths.items()})
     return {

@@ -8,7 +8,5 @@ name: fig8_7_breakthrough
 loads:
   nx: 0.7
   np: 0.1
-# The slowest scenario (3,721 iterations, 42 s on a shared 2-core machine):
-# more than the default 60 s limit leaves room for a loaded machine.
-solver:
-  time_limit: 300.0
+# The slowest scenario (3,721 iterations, 42 s on a shared 2-core machine with
+# lbfgs). No wall-clock limit: the label must not depend on the machine's speed.
