@@ -358,3 +358,11 @@ def test_a_user_config_folder_on_the_search_path(tmp_path, monkeypatch, capsys):
     assert precheck(monkeypatch, work, sp, "experiment=mine", "render=off") is None
     assert precheck(monkeypatch, work, sp, "experiment=mine", "lattice.n=1") == 2
     assert "lattice.n: n must be >= 2" in capsys.readouterr().err
+
+
+def test_a_large_sweep_checks_each_value_of_each_key(monkeypatch):
+    monkeypatch.setattr(app_main, "MAX_PRECHECK", 4)
+    combos = app_main._expand(["loads.nx=0.1,0.2,0.3", "lattice.n=6,1", "render=off"], multirun=True)
+    assert combos[0] == ["loads.nx=0.1", "lattice.n=6", "render=off"]
+    assert ["loads.nx=0.1", "lattice.n=1", "render=off"] in combos and len(combos) == 4
+    assert len(app_main._expand(["loads.nx=0.1,0.2", "lattice.n=6,7"], multirun=True)) == 4  # the product

@@ -35,8 +35,11 @@ from . import config as _config  # noqa: F401  (registers the schema in the Conf
 from .cli import CONF_DIR, ConfigError, run
 
 PROG = "torchbundle"
-#: The most scenes of a sweep composed and checked before it starts.
-MAX_PRECHECK = 512
+#: A sweep of at most this many scenes is checked scene by scene before it starts;
+#: a larger one has each value of each swept key checked (with the other keys at
+#: their first values), and every job still checks its own scene (a compose and a
+#: build cost about 0.1-0.3 s a scene on a quiet machine).
+MAX_PRECHECK = 64
 
 
 class StartupError(Exception):
@@ -94,11 +97,16 @@ def _expand(overrides: list[str], multirun: bool) -> list[list[str]]:
             axes.append([f"{key}={v}" for v in vals])
         else:
             axes.append([o.input_line])
-    combos = []
-    for c in itertools.product(*axes):
-        combos.append(list(c))
-        if len(combos) >= MAX_PRECHECK:
-            break
+    total = 1
+    for a in axes:
+        total *= len(a)
+    if total <= MAX_PRECHECK:
+        return [list(c) for c in itertools.product(*axes)]
+    first = [a[0] for a in axes]
+    combos = [first]
+    for i, a in enumerate(axes):
+        for v in a[1:]:
+            combos.append(first[:i] + [v] + first[i + 1:])
     return combos
 
 
@@ -119,7 +127,6 @@ def precheck(argv: list[str]) -> int | None:
     Returns None to go on with Hydra, or an exit status to stop with (0: a
     complete run in a read-only folder was skipped). A bad config exits 2.
     """
-    from hydra import compose, initialize_config_dir
     from hydra._internal.utils import get_args_parser
     from hydra.core.global_hydra import GlobalHydra
     from hydra.core.hydra_config import HydraConfig
@@ -141,6 +148,17 @@ def precheck(argv: list[str]) -> int | None:
         _fail([f"cannot parse the overrides: {str(exc).splitlines()[0]}"])
     setup_globals()
     GlobalHydra.instance().clear()
+    try:
+        return _check_all(args, combos)
+    finally:  # leave no Hydra state behind for the real run (or the caller)
+        HydraConfig.instance().cfg = None
+        GlobalHydra.instance().clear()
+
+
+def _check_all(args, combos) -> int | None:
+    from hydra import compose, initialize_config_dir
+    from hydra.core.hydra_config import HydraConfig
+
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None, job_name="torchbundle"):
         for combo in combos:
             try:
@@ -160,11 +178,14 @@ def precheck(argv: list[str]) -> int | None:
                 validate(task)
             except ConfigError as exc:
                 _fail([str(exc)])
+            except Exception as exc:  # any other reason the scene cannot be built: still one line
+                key = getattr(exc, "full_key", None)
+                first = (str(exc).splitlines() or [type(exc).__name__])[0]
+                _fail([f"{key}: {first}" if key else f"{type(exc).__name__}: {first}"])
             if not args.multirun:
                 status = _read_only_resume(task, _run_dir(cfg) if not task.get("outdir") else Path(task.outdir))
                 if status is not None:
                     return status
-    GlobalHydra.instance().clear()
     return None
 
 
