@@ -508,9 +508,13 @@ def _write_outputs(outdir, cfg, model, result, extra=None, chash=None) -> tuple[
 
 # -- the run ----------------------------------------------------------------
 def _has_render() -> bool:
+    """Whether the render extra (PyVista) is installed."""
     import importlib.util
 
-    return importlib.util.find_spec("pyvista") is not None
+    try:
+        return importlib.util.find_spec("pyvista") is not None
+    except (ImportError, ValueError):
+        return False
 
 
 #: A scene's name is one path component of these characters (it names folders).
