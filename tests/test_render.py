@@ -130,12 +130,14 @@ def test_render_rejects_bad_options(bent, tmp_path):
 def test_bad_render_option_fails_a_run_before_the_solve(tmp_path, monkeypatch):
     from test_cli import TINY, make_cfg
 
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     called = []
     monkeypatch.setattr(cli, "solve_scene", lambda *a, **k: called.append(1))
-    with pytest.raises(ValueError, match="render.field must be one of"):
-        cli.run(make_cfg(*TINY, "render.field=stress"), outdir=tmp_path)
+    with pytest.raises(ValueError, match=r"render.stiff_opacity: must be in \[0, 1\], got 1.5"):
+        cli.run(make_cfg(*TINY, "render.stiff_opacity=1.5"), outdir=tmp_path)
+    with pytest.raises(ValueError, match=r"render.side_size: must be \[width, height\] of at least 16 pixels"):
+        cli.run(make_cfg(*TINY, "render.side_size=[8,8]"), outdir=tmp_path)
     assert not called
 
 
@@ -164,7 +166,7 @@ def test_missing_libraries_say_what_to_install(no_gl, bent, tmp_path):
 def test_missing_libraries_fail_a_run_before_the_solve(no_gl, tmp_path, monkeypatch):
     from test_cli import TINY, make_cfg
 
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     called = []
     monkeypatch.setattr(cli, "solve_scene", lambda *a, **k: called.append(1))
@@ -176,7 +178,7 @@ def test_missing_libraries_fail_a_run_before_the_solve(no_gl, tmp_path, monkeypa
 def test_render_off_needs_no_gl(no_gl, tmp_path):
     from test_cli import TINY, make_cfg
 
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     s = cli.run(make_cfg(*TINY, "render=off"), outdir=tmp_path)
     assert s["files"] == {"result": "result.npz", "vtm": "bundle.vtm"}

@@ -1,2 +1,0 @@
-# Both end edges clamped along +x (MODEL.md §4, the thesis's penalty clamp).
-kind: clamped

@@ -1,2 +1,0 @@
-# Clamped and pinned together (MODEL.md §4).
-kind: clamped_pinned

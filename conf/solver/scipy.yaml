@@ -1,8 +1,0 @@
-# SciPy L-BFGS-B through the torch bridge (MODEL.md §5).
-method: scipy
-gtol: 1.0e-5
-max_iter: 10000
-time_limit: 60.0
-# The variables of L-BFGS: edges (the angles q) or joints (the turn at each
-# joint; 2-4x fewer evaluations for one filament of n >= 64, slower on a bundle).
-coordinates: edges

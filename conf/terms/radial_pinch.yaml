@@ -1,3 +1,0 @@
-# Inward radial pinch N_p on the outer boundary (MODEL.md §3); axisymmetric and triangulated lattices.
-_target_: torchbundle.RadialPinchLoad
-force: 0.1

@@ -1,0 +1,12 @@
+# l concentric rings of m filaments (MODEL.md §2); ring l is the stiff sheath.
+# Built by hydra.utils.instantiate; the keys are typed by the schema lattice/axisymmetric_schema.
+defaults:
+  - axisymmetric_schema
+  - _self_
+
+_target_: torchbundle.AxisymmetricLattice
+l: 5
+m: 15
+n: 12
+length: 1.4
+radius: 1.0
