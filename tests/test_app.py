@@ -280,8 +280,9 @@ def test_unconverged_run_warns_records_status_and_is_rerun(tmp_path, caplog):
     assert any("status is not_converged: re-running" in r.getMessage() for r in caplog.records)
     skip = cli.run(make_cfg(*TINY, "solver.max_iter=3", "resume=all"), outdir=tmp_path)
     assert skip["skipped"] is True
-    # The method that ran is logged (auto runs lbfgs until the library has auto).
-    assert any("method lbfgs" in r.getMessage() for r in caplog.records)
+    # The method asked is logged, and summary.json says what it ran.
+    assert any("method auto" in r.getMessage() for r in caplog.records)
+    assert on_disk["stages"][0] in ("newton", "lbfgs")
 
 
 def test_converged_run_is_skipped_on_resume(tmp_path):

@@ -429,6 +429,7 @@ def summary_record(cfg, model: Model, result: Result, chash: str | None = None) 
         "wall_time": float(result.wall_time),
         "message": result.message,
         "method": result.method,
+        "stages": list(getattr(result, "stages", []) or []),  # what ran: e.g. lbfgs, newton, certify, escape
         "lattice": {"kind": model.lattice.kind, **section("lattice")},
         "num_filaments": model.lattice.num_filaments,
         "loads": section("loads"),
