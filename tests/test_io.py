@@ -119,3 +119,107 @@ def test_npz_is_a_plain_zip(tmp_path):
         assert "q.npy" in z.namelist()
     with np.load(path, allow_pickle=False) as z:
         assert str(z["config_yaml"]) == CONFIG_YAML
+
+
+# -- every malformed file is one error type (ResultFileError) naming the path and the cause ---------
+def _arrays(path):
+    with np.load(path, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+def _rewrite(path, arrays):
+    with open(path, "wb") as f:
+        np.savez(f, **arrays)
+
+
+def _drop(key):
+    return lambda a: {k: v for k, v in a.items() if k != key}
+
+
+def _set(key, value):
+    return lambda a: {**a, key: value}
+
+
+MALFORMED = {
+    "no energy": (_drop("energy"), r"missing \['energy'\]"),
+    "no q": (_drop("q"), r"missing \['q'\]"),
+    "no method": (_drop("method"), r"missing \['method'\]"),
+    "no energy array": (_drop("energy__bending"), r"lists 'bending' but there is no array 'energy__bending'"),
+    "q 2-D": (lambda a: {**a, "q": a["q"][0]}, r"q must be a floating array of shape \(\.\.\., 2, F, n\)"),
+    "q integer": (lambda a: {**a, "q": a["q"].astype(np.int64)}, "q must be a floating array"),
+    "q complex": (lambda a: {**a, "q": a["q"].astype(np.complex128)}, "q must be a floating array"),
+    "positions shape": (lambda a: {**a, "positions": a["positions"][..., :2]}, "positions must be a floating array"),
+    "energy of a batch": (lambda a: {**a, "energy": np.zeros(3)}, r"energy must have shape \(\) or \(\)"),
+    "energy text": (_set("energy", np.array("12.5")), "energy must be a float array"),
+    "term energy shape": (lambda a: {**a, "energy__bending": np.zeros(4)}, "energy__bending must be a floating"),
+    "converged float": (_set("converged", np.array(1.0)), "converged must be a bool array"),
+    "evaluations array": (_set("evaluations", np.arange(2)), r"evaluations must have shape \(\)"),
+    "format_version text": (_set("format_version", np.array("1")), "format_version must be a int scalar"),
+    "energy_names numbers": (_set("energy_names", np.arange(2)), "energy_names must be a 1-D array of strings"),
+}
+
+
+@pytest.mark.parametrize("case", list(MALFORMED))
+def test_malformed_result_files_raise_one_error_naming_path_and_cause(tmp_path, case):
+    model, res = _solved()
+    good = tbio.save_solve(tmp_path / "result.npz", model, res, CONFIG_YAML)
+    change, cause = MALFORMED[case]
+    bad = tmp_path / "bad.npz"
+    _rewrite(bad, change(_arrays(good)))
+    with pytest.raises(tb.ResultFileError, match=cause) as err:
+        tb.load_result(bad)
+    assert str(bad) in str(err.value) and err.value.path == bad
+    assert isinstance(err.value, ValueError)  # old `except ValueError` callers still catch it
+
+
+def test_files_that_are_not_a_result_zip_raise_the_same_error(tmp_path):
+    model, res = _solved()
+    data = tbio.save_solve(tmp_path / "result.npz", model, res, CONFIG_YAML).read_bytes()
+    cases = {
+        "text.npz": b"just some text, not a zip at all\n",
+        "empty.npz": b"",
+        "half.npz": data[: len(data) // 2],
+        "tail.npz": data[len(data) // 2:],
+        "flipped.npz": data[:400] + bytes(b ^ 0xFF for b in data[400:800]) + data[800:],
+    }
+    for name, blob in cases.items():
+        (tmp_path / name).write_bytes(blob)
+    np.save(tmp_path / "bare.npy", np.arange(3.0))
+    (tmp_path / "dir.npz").mkdir()
+    for name in (*cases, "bare.npy", "dir.npz"):
+        with pytest.raises(tb.ResultFileError, match=f"path: {tmp_path / name}: ") as err:
+            tb.load_result(tmp_path / name)
+        assert err.value.cause, name
+
+
+class _Payload:
+    """Unpickling this creates ``marker``: the proof that a loader ran pickled code."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+@pytest.mark.parametrize("where", ["extra__payload", "message"])
+def test_a_pickled_payload_is_refused_and_never_unpickled(tmp_path, where):
+    """A result file with an object array (a pickle) inside: load_result
+    refuses it without running it. This fails if load_result ever switches
+    to allow_pickle=True: the marker file appears and the load succeeds."""
+    model, res = _solved()
+    good = tbio.save_solve(tmp_path / "result.npz", model, res, CONFIG_YAML)
+    marker = tmp_path / "pwned"
+    arrays = _arrays(good)
+    payload = np.empty((), dtype=object)
+    payload[()] = _Payload(marker)
+    arrays[where] = payload
+    bad = tmp_path / "pickled.npz"
+    _rewrite(bad, arrays)
+    with np.load(bad, allow_pickle=True) as z:  # the payload is live: a pickling loader runs it
+        z[where]
+    assert marker.exists()
+    marker.unlink()
+    with pytest.raises(tb.ResultFileError, match="pickled object array, which is never unpickled"):
+        tb.load_result(bad)
+    assert not marker.exists()

@@ -631,10 +631,12 @@ def test_interrupt_while_writing_leaves_the_old_result_intact(tmp_path, monkeypa
     assert not redo.get("skipped") and redo["converged"]
 
 
-@pytest.mark.parametrize("damage", ["truncated", "missing"])
+@pytest.mark.parametrize("damage", ["truncated", "missing", "no_energy", "wrong_shape"])
 def test_resume_redoes_a_scene_whose_result_is_damaged(tmp_path, damage, caplog):
-    """summary.json says complete, but result.npz was truncated (a bad copy) or
-    deleted: resume does not trust it and redoes the scene."""
+    """summary.json says complete, but result.npz was truncated (a bad copy),
+    deleted, or lacks a key / has a wrong shape (a KeyError from load_result
+    once, which resume did not catch): resume does not trust it and redoes
+    the scene."""
     import logging
 
     from torchbundle import cli
@@ -644,8 +646,17 @@ def test_resume_redoes_a_scene_whose_result_is_damaged(tmp_path, damage, caplog)
     path = tmp_path / "result.npz"
     if damage == "truncated":
         path.write_bytes(path.read_bytes()[:200])
-    else:
+    elif damage == "missing":
         path.unlink()
+    else:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        if damage == "no_energy":
+            del arrays["energy"]
+        else:
+            arrays["q"] = arrays["q"][..., :-1]
+        with open(path, "wb") as f:
+            np.savez(f, **arrays)
     with caplog.at_level(logging.WARNING, logger="torchbundle"):
         redo = cli.run(cfg, outdir=tmp_path)
     assert not redo.get("skipped")

@@ -14,7 +14,7 @@ from .compiling import compile, is_compiled, uncompile  # noqa: A001  tb.compile
 from .solve import IterationInfo, NonFiniteError, Result, grad_rms, minimize, scipy_hessp, scipy_objective
 from . import analysis, stability  # noqa: E402  tb.analysis.classify, tb.stability.critical_load
 from .continuation import continuation, seed_consistency  # noqa: E402  load paths
-from .io import load_result
+from .io import ResultFileError, load_result
 
 from . import testing  # noqa: E402  tb.testing: checks for (custom) energy terms
 
@@ -27,5 +27,5 @@ __all__ = [
     "BoundaryCondition", "Pinned", "Clamped", "ClampedJoint",
     "Model", "Geometry", "tangents", "positions", "compile", "uncompile", "is_compiled",
     "minimize", "Result", "IterationInfo", "NonFiniteError", "grad_rms", "scipy_objective", "scipy_hessp",
-    "testing", "load_result", "analysis", "stability", "continuation", "seed_consistency", "__version__",
+    "testing", "load_result", "ResultFileError", "analysis", "stability", "continuation", "seed_consistency", "__version__",
 ]

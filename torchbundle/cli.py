@@ -403,11 +403,11 @@ def _complete(outdir: Path, cfg) -> dict | None:
             log.warning("%s: %s, listed in summary.json, is missing: redoing the scene", outdir, name)
             return None
     if "result" in files:
-        from .io import load_result
+        from .io import ResultFileError, load_result
 
         try:
             load_result(outdir / files["result"])
-        except ValueError as exc:
+        except ResultFileError as exc:  # every malformed result file, and only that
             log.warning("%s: redoing the scene: %s", outdir, exc)
             return None
     return s

@@ -213,45 +213,118 @@ def save_solve(path, model, result, config_yaml: str, extra: dict | None = None)
                        message=result.message, method=result.method, extra=extra)
 
 
+class ResultFileError(ValueError):
+    """A ``result.npz`` that cannot be read as a torchbundle result: truncated,
+    not a zip, not written by :func:`save_result`, damaged (a missing key, a
+    wrong shape or dtype), holding a pickled object, or written by a newer
+    torchbundle. The message names the path and the cause; ``path`` and
+    ``cause`` are attributes too. A ``ValueError``, so ``except ValueError``
+    catches it."""
+
+    def __init__(self, path, cause: str, advice: str = ""):
+        self.path = Path(path)
+        self.cause = cause
+        super().__init__(f"path: {path}: {cause}" + (f". {advice}" if advice else ""))
+
+
+#: every key :func:`save_result` writes, with its kind: "float"/"int"/"bool"/"str"
+#: arrays and "scalar" (shape ()) or "batch" (shape () or the batch shape of q).
+_LAYOUT = {
+    "format_version": ("int", "scalar"), "library_version": ("str", "scalar"), "config_yaml": ("str", "scalar"),
+    "energy": ("float", "batch"), "grad_rms": ("float", "batch"), "converged": ("bool", "batch"),
+    "iterations": ("int", "batch"), "evaluations": ("int", "scalar"), "wall_time": ("float", "scalar"),
+    "message": ("str", "scalar"), "method": ("str", "scalar"),
+}
+_KINDS = {"float": "f", "int": "iu", "bool": "b", "str": "U"}
+_DAMAGED = ("The file is damaged or was not written by torchbundle.save_result; rerun the scene "
+            "(a complete run also has summary.json) or copy the file again")
+
+
+def _check_layout(path: Path, data: dict) -> None:
+    """Raise :class:`ResultFileError` unless ``data`` has the layout save_result writes."""
+    def bad(cause):
+        raise ResultFileError(path, cause, _DAMAGED)
+
+    q, x = data["q"], data["positions"]
+    if q.dtype.kind != "f" or q.ndim < 3 or q.shape[-3] != 2:
+        bad(f"q must be a floating array of shape (..., 2, F, n), got {q.dtype} {q.shape}")
+    batch, (F, n) = q.shape[:-3], q.shape[-2:]
+    if x.dtype.kind != "f" or x.shape != batch + (F, n + 1, 3):
+        bad(f"positions must be a floating array of shape {batch + (F, n + 1, 3)} (from q {q.shape}), "
+            f"got {x.dtype} {x.shape}")
+    for key, (kind, shape) in _LAYOUT.items():
+        v = data[key]
+        if v.dtype.kind not in _KINDS[kind]:
+            bad(f"{key} must be a {kind} array, got dtype {v.dtype}")
+        if v.shape != () and not (shape == "batch" and v.shape == batch):
+            want = "()" if shape == "scalar" else f"() or {batch}"
+            bad(f"{key} must have shape {want}, got {v.shape}")
+    names = data["energy_names"]
+    if names.ndim != 1 or (names.size and names.dtype.kind != "U"):
+        bad(f"energy_names must be a 1-D array of strings, got {names.dtype} {names.shape}")
+    for nm in names:
+        key = _ENERGY_PREFIX + str(nm)
+        if key not in data:
+            bad(f"energy_names lists {str(nm)!r} but there is no array {key!r}")
+        e = data[key]
+        if e.dtype.kind != "f" or e.shape != batch:
+            bad(f"{key} must be a floating array of the batch shape {batch}, got {e.dtype} {e.shape}")
+
+
 def load_result(path) -> LoadedResult:
     """Read a ``result.npz`` written by :func:`save_result` (exactly: same
     arrays, dtypes and config text).
 
     Raises:
         FileNotFoundError: no such file.
-        ValueError: the file is truncated, corrupt or not a torchbundle result,
-            or it was written by a newer torchbundle than this one.
+        ResultFileError: (a ``ValueError``) the file is truncated, not a zip,
+            corrupt, not a torchbundle result, damaged (a key missing, a shape
+            or dtype wrong), holds a pickled object (never unpickled), or was
+            written by a newer torchbundle than this one. Every malformed file
+            raises this one type, naming the path and the cause.
     """
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"path: no result file at {path}")
     try:
-        with np.load(path, allow_pickle=False) as z:
+        z = np.load(path, allow_pickle=False)
+        if not isinstance(z, np.lib.npyio.NpzFile):  # a bare .npy: one array, not a result
+            raise ResultFileError(path, "holds a single .npy array, not the arrays of a result file", _DAMAGED)
+        with z:
             data = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
-        raise ValueError(
-            f"path: {path} is truncated or corrupt and cannot be read ({type(exc).__name__}: {exc}). "
-            f"The run that wrote it probably crashed or the copy is incomplete; rerun the scene "
-            f"(a complete run also has summary.json) or copy the file again.") from None
-    missing = [k for k in _REQUIRED if k not in data]
+    except ResultFileError:
+        raise
+    except ValueError as exc:
+        if "allow_pickle" in str(exc):
+            raise ResultFileError(
+                path, "holds a pickled object array, which is never unpickled (unpickling runs arbitrary code)",
+                "A torchbundle result holds only numbers and text; do not load this file") from None
+        raise ResultFileError(path, f"is truncated or corrupt and cannot be read ({type(exc).__name__}: {exc})",
+                              "The run that wrote it probably crashed or the copy is incomplete; rerun the scene "
+                              "(a complete run also has summary.json) or copy the file again") from None
+    except (zipfile.BadZipFile, EOFError, OSError, KeyError, RuntimeError) as exc:
+        raise ResultFileError(path, f"is truncated or corrupt and cannot be read ({type(exc).__name__}: {exc})",
+                              "The run that wrote it probably crashed or the copy is incomplete; rerun the scene "
+                              "(a complete run also has summary.json) or copy the file again") from None
+    missing = [k for k in (*_REQUIRED, *_LAYOUT) if k not in data]
     if missing:
-        raise ValueError(f"path: {path} is not a torchbundle result file (missing {missing}); "
-                         f"it may be truncated, or written by another program")
+        raise ResultFileError(path, f"is not a torchbundle result file (missing {missing})",
+                              "It may be truncated, or written by another program")
+    for key in ("format_version", "library_version"):
+        if data[key].shape != () or data[key].dtype.kind not in _KINDS[_LAYOUT[key][0]]:
+            raise ResultFileError(path, f"{key} must be a {_LAYOUT[key][0]} scalar, got {data[key].dtype} "
+                                        f"{data[key].shape}", _DAMAGED)
     fmt = int(data["format_version"])
     written_by = str(data["library_version"])
     here = _library_version()
     if fmt > FORMAT_VERSION or _version_tuple(written_by) > _version_tuple(here):
-        raise ValueError(
-            f"path: {path} was written by torchbundle {written_by} (result format {fmt}), which is newer "
-            f"than this torchbundle {here} (reads formats up to {FORMAT_VERSION}). "
-            f"Upgrade torchbundle (git pull && pip install -e .) to read it.")
+        raise ResultFileError(
+            path, f"was written by torchbundle {written_by} (result format {fmt}), which is newer "
+                  f"than this torchbundle {here} (reads formats up to {FORMAT_VERSION})",
+            "Upgrade torchbundle (git pull && pip install -e .) to read it")
+    _check_layout(path, data)
     names = [str(n) for n in data["energy_names"]]
-    energies = {}
-    for nm in names:
-        key = _ENERGY_PREFIX + nm
-        if key not in data:
-            raise ValueError(f"path: {path} lists energy {nm!r} but has no array for it; the file is damaged")
-        energies[nm] = data[key]
+    energies = {nm: data[_ENERGY_PREFIX + nm] for nm in names}
     extra = {k[len("extra__"):]: v for k, v in data.items() if k.startswith("extra__")}
     return LoadedResult(
         q=data["q"], positions=data["positions"], energies=energies, energy=data["energy"],
@@ -261,5 +334,5 @@ def load_result(path) -> LoadedResult:
         format_version=fmt, path=path, extra=extra)
 
 
-__all__ = ["FORMAT_VERSION", "LoadedResult", "atomic_path", "atomic_write", "load_result", "save_result",
-           "save_solve", "write_json"]
+__all__ = ["FORMAT_VERSION", "LoadedResult", "ResultFileError", "atomic_path", "atomic_write", "load_result",
+           "save_result", "save_solve", "write_json"]
