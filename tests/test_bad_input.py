@@ -134,9 +134,9 @@ def test_bad_model_assembly(make, match):
 
 def test_mismatched_batch_sizes():
     lat = tb.CartesianLattice(1, 1, 4, 1.0)
-    model = tb.Model(lat, [tb.Bending(torch.ones(2), 1.0), tb.AxialLoad(torch.ones(3))])
-    with pytest.raises(ValueError, match=r"different batch sizes \[2, 3\]; every per-scene coefficient tensor"):
-        model.batch_size()
+    with pytest.raises(ValueError, match=r"different batch sizes \[2, 3\] \(\{'bending.b_int': 2, "
+                                         r"'axial.force \(N_x\)': 3\}\); every per-scene coefficient tensor"):
+        tb.Model(lat, [tb.Bending(torch.ones(2), 1.0), tb.AxialLoad(torch.ones(3))])
     ok = tb.Model(lat, [tb.Bending(1.0, 1.0), tb.AxialLoad(torch.tensor([0.1, 0.2, 0.3], dtype=F64))])
     with pytest.raises(ValueError, match=r"q0 has 2 scenes but the coefficients have 3; give q0 of shape \(3, 2, F, n\)"):
         tb.minimize(ok, ok.initial_state([0, 1]))

@@ -171,7 +171,8 @@ def test_assert_batched_equals_loop_catches_a_misused_coefficient():
 
 
 def test_wrong_energy_shape_is_reported():
-    with pytest.raises(AssertionError, match=r"energy has shape \(2, 2\), expected one value per scene \(\)"):
+    with pytest.raises(AssertionError, match=r"term WrongShape \(name 'wrong_shape'\): energy\(geom\) must return one "
+                                             r"value per scene, shape \(2,\) .* got shape \(2, 2, 2\)"):
         tbt.assert_gradients(WrongShape(), lattice=tb.CartesianLattice(1, 2, 4, 1.0))
 
 

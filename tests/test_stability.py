@@ -15,6 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import torchbundle as tb
+from torchbundle.energy.base import zero_energy
 from torchbundle.energy.loads import radial_distance
 from torchbundle.energy.non_overlap import penalty
 from torchbundle.geometry import half_angle_ratio
@@ -136,7 +137,7 @@ class FoldProbe(tb.EnergyTerm):
     def energy(self, geom):
         th, ph = geom.theta.detach(), geom.phi.detach()
         self.seen.append(float(half_angle_ratio(th[..., :-1], ph[..., :-1], th[..., 1:], ph[..., 1:]).max()))
-        return geom.q.new_zeros(geom.batch_shape)
+        return zero_energy(geom)  # zero, and still a function of q (Model checks every term's gradient path)
 
 
 @pytest.mark.parametrize("method", ["lbfgs", "scipy", "batched"])
@@ -147,6 +148,7 @@ def test_solve_recovers_from_a_near_fold_start(method, dtype):
     the straight minimum and never stores a non-finite state."""
     probe = FoldProbe()
     model = rod(8, load=-1.0, boundary=tb.Pinned(10.0), dtype=dtype, extra=[probe])
+    probe.seen.clear()  # the states of the Model's one check of each term at construction
     q0 = torch.zeros(2, 1, 8, dtype=dtype)
     q0[0, 0, 4:] = math.pi - 1e-2
     res = tb.minimize(model, q0, method=method, gtol=1e-6 if dtype == F64 else 1e-3)
@@ -168,6 +170,7 @@ def test_solve_recovers_from_a_fold_within_1e6(method, dtype):
     their best state with an empty memory and converge."""
     probe = FoldProbe()
     model = rod(8, load=-1.0, boundary=tb.Pinned(10.0), dtype=dtype, extra=[probe])
+    probe.seen.clear()  # the states of the Model's one check of each term at construction
     q0 = torch.zeros(2, 1, 8, dtype=dtype)
     q0[0, 0, 4:] = math.pi - 1e-6
     res = tb.minimize(model, q0, method=method, gtol=1e-6 if dtype == F64 else 1e-3)
@@ -364,7 +367,8 @@ class NaNBeyond(tb.EnergyTerm):
 
     def energy(self, geom):
         short = geom.lattice.length - geom.x[..., :, -1, 0].sum(-1)
-        return torch.where(short > self.limit, torch.full_like(short, math.nan), torch.zeros_like(short))
+        # 0 * short, not zeros: a term needs a gradient path to q (Model checks it)
+        return torch.where(short > self.limit, torch.full_like(short, math.nan), 0 * short)
 
 
 class _NaNGrad(torch.autograd.Function):
@@ -434,10 +438,13 @@ def test_batched_nonfinite_scene_does_not_stop_the_others():
     class PerScene(tb.EnergyTerm):
         name = "buggy"
 
+        def __init__(self):
+            super().__init__()
+            self.coefficient("limit", torch.tensor(limits, dtype=torch.float64), nonnegative=True)
+
         def energy(self, geom):
             short = geom.lattice.length - geom.x[..., :, -1, 0].sum(-1)
-            lim = torch.tensor(limits, dtype=short.dtype)
-            return torch.where(short > lim, torch.full_like(short, math.nan), torch.zeros_like(short))
+            return torch.where(short > self.limit, torch.full_like(short, math.nan), 0 * short)
 
     model = rod(8, 1.5 * P_EULER, extra=[PerScene()])
     q0 = model.initial_state([0, 1, 2])

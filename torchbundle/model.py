@@ -14,6 +14,28 @@ from .geometry import Geometry
 from .lattice import Lattice
 
 
+def _term_label(t: EnergyTerm) -> str:
+    return f"term {type(t).__name__} (name {t.name!r})"
+
+
+def _check_coefficients_fit(terms, dtype: torch.dtype) -> None:
+    """A coefficient finite in float64 (where it is validated) but inf in the
+    model's dtype (1e39 in float32) would make every energy inf or NaN at a
+    finite state: refuse it here, naming the term and the coefficient."""
+    if not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
+        raise TypeError(f"dtype must be a floating torch dtype (torch.float64, torch.float32), got {dtype!r}")
+    big = torch.finfo(dtype).max
+    for t in terms:
+        for c in t.coefficient_names:
+            v = getattr(t, c)
+            over = ~torch.isfinite(v.detach().to(dtype))  # validated finite in float64: inf only by overflow
+            if bool(over.any()):
+                bad = v.detach()[over].flatten()[0].item() if v.ndim else v.item()
+                raise ValueError(f"{_term_label(t)}: coefficient {t.coefficient_label(c)} = {bad:g} overflows "
+                                 f"the model's dtype {dtype} (largest finite {big:.3g}), where it would be inf "
+                                 f"and every energy inf or NaN; use dtype=torch.float64 or rescale the problem")
+
+
 class Model(nn.Module):
     """Total energy of a bundle, ``E(q) = Σ terms + Σ boundary conditions``.
 
@@ -27,7 +49,21 @@ class Model(nn.Module):
 
     The state ``q`` has shape ``(..., 2, F, n)`` (MODEL.md §1); leading
     dimensions are a batch of scenes, and coefficients given as tensors of
-    shape ``(S,)`` give each scene its own value.
+    shape ``(S,)`` give each scene its own value. Without per-scene
+    coefficients any batch shape ``(...)`` works, each state a scene of its
+    own (a (3, 3, 2, F, n) batch has (3, 3) energies, each that of its state
+    alone). With them, ``q`` is ``(S, 2, F, n)`` (one state per scene) or
+    ``(2, F, n)`` (one state shared by the S scenes, energies ``(S,)`` and,
+    from :meth:`energy_and_grad`, the gradient of their sum); any other
+    batch shape, or per-scene coefficients of different lengths, is a
+    ``ValueError`` naming the shapes.
+
+    At construction every term is evaluated once (eagerly, on a batch of the
+    reference state and a small perturbed state, or of S such states): each
+    must return a tensor of the batch shape, in the model's dtype, with a
+    gradient path to q, else a ``TypeError``/``ValueError`` names the term.
+    A coefficient that overflows ``dtype`` (1e39 in float32) is a
+    ``ValueError`` naming the term and the coefficient.
     """
 
     def __init__(self, lattice: Lattice, terms: Sequence[EnergyTerm] = (), boundary=None, *,
@@ -65,12 +101,60 @@ class Model(nn.Module):
             needs_bending = any(isinstance(t, ClampedJoint) for t in everything)
             everything = [t for t in everything
                           if not t.is_zero() or (needs_bending and isinstance(t, Bending))]
+        _check_coefficients_fit(everything, dtype)
         self.lattice = lattice.to(dtype)
         for t in everything:
             t.to(dtype)
             t.bind(self.lattice)
         self.terms = nn.ModuleList(everything)
         self.to(dtype)
+        self._check_term_outputs()
+
+    # -- construction checks ------------------------------------------------
+    def _check_term_outputs(self) -> None:
+        """One eager evaluation of every term on a batch of states: the
+        reference state and a small perturbed one (or S scenes when the
+        coefficients are batched). Each term must return a torch tensor of
+        the batch shape, in the model's dtype, with a gradient path to q; a
+        term that breaks this (an (F,) energy, a float, a detached value)
+        otherwise makes a solver minimise a wrong objective or fail deep in
+        autograd."""
+        S = self.batch_size()
+        batch = (2,) if S is None else (S,)
+        gen = torch.Generator().manual_seed(0)
+        q = (torch.rand(batch + self.state_shape, generator=gen, dtype=torch.float64) - 0.5) * 0.02
+        if batch[0] > 1:
+            q[0] = 0.0  # scene 0: the reference state
+        q = q.to(dtype=self.dtype, device=self.device).requires_grad_(True)
+        with torch.enable_grad():
+            geom = Geometry.from_angles(q, self.lattice)
+            for t in self.terms:
+                try:
+                    e = t.energy(geom)
+                except Exception as exc:
+                    exc.add_note(f"(raised by the energy of {_term_label(t)}, evaluated once when the Model "
+                                 f"is built, on a batch of states of shape {tuple(q.shape)})")
+                    raise
+                self._check_output(t, e, batch)
+
+    def _check_output(self, t: EnergyTerm, e, batch: tuple) -> None:
+        label = _term_label(t)
+        if not isinstance(e, torch.Tensor):
+            raise TypeError(f"{label}: energy(geom) must return a torch.Tensor of the batch shape, got "
+                            f"{type(e).__name__} {e!r}; compute it with torch operations on geom")
+        if tuple(e.shape) != batch:
+            raise ValueError(f"{label}: energy(geom) must return one value per scene, shape {batch} for states "
+                             f"of shape {batch + self.state_shape}, got shape {tuple(e.shape)}; reduce over the "
+                             f"trailing (F, n, ...) dimensions only (e.g. .sum((-1, -2)))")
+        if e.dtype != self.dtype:
+            raise TypeError(f"{label}: energy(geom) must be in the model's dtype {self.dtype}, got {e.dtype}; "
+                            f"build tensors from geom (torch.as_tensor(v, dtype=geom.q.dtype)), not float64 "
+                            f"defaults")
+        if not e.requires_grad:
+            raise ValueError(f"{label}: energy(geom) has no gradient path to q (requires_grad is False for a q "
+                             f"that requires grad): it was detached, converted to a number, or computed "
+                             f"outside autograd (numpy, .item(), torch.no_grad); solvers need autograd's gradient. "
+                             f"A term with nothing to penalise returns torchbundle.energy.base.zero_energy(geom)")
 
     # -- shapes -------------------------------------------------------------
     @property
@@ -100,17 +184,30 @@ class Model(nn.Module):
                             f"(q.to({self.dtype}) or model.to({q.dtype}))")
         return q
 
+    def _check_batch(self, q: torch.Tensor) -> torch.Tensor:
+        """q's batch shape against the per-scene coefficients (the energy paths;
+        positions depend on no coefficient and take any batch)."""
+        S = self.batch_size()
+        if S is not None and q.ndim != 3 and q.shape[:-3] != (S,):
+            raise ValueError(
+                f"q has shape {tuple(q.shape)} (batch shape {tuple(q.shape[:-3])}) but the model's per-scene "
+                f"coefficients have S = {S} scenes: give q of shape ({S}, {', '.join(map(str, self.state_shape))}) "
+                f"(one state per scene: model.initial_state(list_of_{S}_seeds), or q.expand({S}, ...) for one "
+                f"state), or model.select(s) for scene s alone; a single state (2, F, n) is shared by all "
+                f"{S} scenes")
+        return q
+
     # -- geometry and energy ------------------------------------------------
     def geometry(self, q: torch.Tensor) -> Geometry:
         return Geometry.from_angles(self.check_state(q), self.lattice)
 
     def positions(self, q: torch.Tensor) -> torch.Tensor:
-        """Nodes (..., F, n+1, 3)."""
+        """Nodes (..., F, n+1, 3), for any batch shape (they depend on no coefficient)."""
         return self.geometry(q).x
 
     def energies(self, q: torch.Tensor) -> dict[str, torch.Tensor]:
         """Per-term energies, name -> (...)."""
-        geom = self.geometry(q)
+        geom = Geometry.from_angles(self._check_batch(self.check_state(q)), self.lattice)
         return {t.name: t.energy(geom) for t in self.terms}
 
     def energy(self, q: torch.Tensor) -> torch.Tensor:
@@ -118,17 +215,17 @@ class Model(nn.Module):
         compiled graph (same values to rounding, see tests/test_performance.py)."""
         compiled = self.__dict__.get("_compiled")
         if compiled is not None:
-            return compiled(self, self.check_state(q))
+            return compiled(self, self._check_batch(self.check_state(q)))
         return self._energy_eager(q)
 
     def _energy_eager(self, q: torch.Tensor) -> torch.Tensor:
-        geom = self.geometry(q)
+        geom = Geometry.from_angles(self._check_batch(self.check_state(q)), self.lattice)
         total = None
         for t in self.terms:
             e = t.energy(geom)
             total = e if total is None else total + e
-        if total is None:
-            return q.new_zeros(q.shape[:-3])
+        if total is None:  # no terms: zero, still a function of q (autograd's gradient is 0)
+            return q[..., :0].sum((-1, -2, -3))
         return total.expand(q.shape[:-3]) if total.ndim < q.ndim - 3 else total
 
     def forward(self, q: torch.Tensor) -> torch.Tensor:
@@ -138,7 +235,7 @@ class Model(nn.Module):
         """Total energy (...) and its gradient with respect to q (..., 2, F, n)."""
         compiled = self.__dict__.get("_compiled")
         if compiled is not None:
-            return compiled.energy_and_grad(self, self.check_state(q.detach()))
+            return compiled.energy_and_grad(self, self._check_batch(self.check_state(q.detach())))
         with torch.enable_grad():
             qq = q.detach().requires_grad_(True)
             e = self.energy(qq)
@@ -168,12 +265,28 @@ class Model(nn.Module):
 
     # -- batches ------------------------------------------------------------
     def batch_size(self) -> int | None:
-        """S if some coefficient has a batch dimension, else None."""
-        sizes = {getattr(t, c).shape[0] for t in self.terms for c in t.coefficient_names if getattr(t, c).ndim == 1}
-        if len(sizes) > 1:
-            raise ValueError(f"coefficients have different batch sizes {sorted(sizes)}; every per-scene "
-                             f"coefficient tensor must have the same length S (one value per scene)")
-        return sizes.pop() if sizes else None
+        """S if some coefficient has a batch dimension, else None.
+
+        With per-scene coefficients, states must have shape (S, 2, F, n);
+        without, any batch shape (..., 2, F, n) is a batch of independent
+        scenes (the energy of each equals that of the state alone)."""
+        S = None
+        for t in self.terms:
+            buffers = t._buffers  # (getattr through nn.Module costs more than the check itself)
+            for c in t._coefficients:
+                v = buffers[c] if c in buffers else getattr(t, c)
+                if v.ndim == 1:
+                    if S is None:
+                        S = v.shape[0]
+                    elif v.shape[0] != S:
+                        self._different_lengths()
+        return S
+
+    def _different_lengths(self):
+        lengths = {f"{t.name}.{t.coefficient_label(c)}": getattr(t, c).shape[0]
+                   for t in self.terms for c in t.coefficient_names if getattr(t, c).ndim == 1}
+        raise ValueError(f"coefficients have different batch sizes {sorted(set(lengths.values()))} ({lengths}); "
+                         f"every per-scene coefficient tensor must have the same length S (one value per scene)")
 
     def select(self, s: int) -> "Model":
         """A copy of this model for scene ``s`` of a batch of coefficients."""

@@ -101,7 +101,12 @@ def _model(term: EnergyTerm, lattice: Lattice, companions: Iterable[EnergyTerm] 
         [Bending(0.3, 2.0)] if isinstance(term, ClampedJoint) else [])
     terms = extra + [term]
     boundary = [t for t in terms if isinstance(t, BoundaryCondition)]
-    model = Model(lattice, [t for t in terms if not isinstance(t, BoundaryCondition)], boundary)
+    try:
+        model = Model(lattice, [t for t in terms if not isinstance(t, BoundaryCondition)], boundary)
+    except (TypeError, ValueError) as exc:
+        if "energy(geom)" in str(exc):  # Model's own check of the term's output: shape, dtype, gradient path
+            raise AssertionError(str(exc)) from None
+        raise
     return model, model.term(term.name)
 
 

@@ -141,8 +141,14 @@ class EnergyTerm(nn.Module):
         value, a tensor of more than one dimension, or (``nonnegative``) a
         negative one, naming ``label`` (default ``"<Class>.<attr>"``).
         """
-        self.register_buffer(attr, as_coefficient(label or f"{type(self).__name__}.{attr}", value, nonnegative))
+        label = label or f"{type(self).__name__}.{attr}"
+        self.register_buffer(attr, as_coefficient(label, value, nonnegative))
         self._coefficients.append(attr)
+        self.__dict__.setdefault("_coefficient_labels", {})[attr] = label
+
+    def coefficient_label(self, attr: str) -> str:
+        """The name error messages give coefficient ``attr`` (its ``label``)."""
+        return self.__dict__.get("_coefficient_labels", {}).get(attr, attr)
 
     @property
     def coefficient_names(self) -> list[str]:
@@ -176,6 +182,16 @@ class EnergyTerm(nn.Module):
             v = getattr(self, a)
             parts.append(f"{a}={v.item():g}" if v.ndim == 0 else f"{a}=<{tuple(v.shape)}>")
         return ", ".join(parts)
+
+
+def zero_energy(geom: Geometry) -> torch.Tensor:
+    """A zero energy of batch shape ``geom.batch_shape`` that is still a
+    function of ``q`` (a sum over none of its entries): what a term returns
+    when it has nothing to penalise (no pairs, no interior filaments), so
+    that autograd and :class:`~torchbundle.Model`'s check of each term's
+    gradient path see a zero gradient rather than a constant. Unlike
+    ``0 * q.sum()`` it stays 0 at a non-finite ``q``."""
+    return geom.q[..., :0].sum((-1, -2, -3))
 
 
 def per_scene(c: torch.Tensor, extra: int) -> torch.Tensor:

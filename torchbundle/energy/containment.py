@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 
 from ..geometry import Geometry, safe_norm
-from .base import EnergyTerm
+from .base import EnergyTerm, zero_energy
 
 
 def cross2(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -165,6 +165,6 @@ class Containment(EnergyTerm):
 
     def energy(self, geom: Geometry) -> torch.Tensor:
         if self.interior.numel() == 0:
-            return geom.q.new_zeros(geom.batch_shape)
+            return zero_energy(geom)
         over = torch.relu(self.excess(geom) + self.margin)
         return self.c * (over ** 2).sum((-1, -2))

@@ -4,7 +4,7 @@ from __future__ import annotations
 import torch
 
 from ..geometry import Geometry
-from .base import EnergyTerm, per_scene
+from .base import EnergyTerm, per_scene, zero_energy
 
 # Corner tetrahedra of a quad cell's hexahedron between layers k-1 and k, as
 # (cell column, layer) for the corner o and the ends of e1, e2, e3; columns
@@ -131,6 +131,6 @@ class NonOverlap(EnergyTerm):
 
     def energy(self, geom: Geometry) -> torch.Tensor:
         if self.layout.shape[0] == 0:
-            return geom.q.new_zeros(geom.batch_shape)
+            return zero_energy(geom)
         u = self._reduced(geom)
         return self.c1 * penalty(u, per_scene(self.c2, 3)).sum((-1, -2, -3))
