@@ -338,3 +338,61 @@ def test_result_files_that_cannot_be_read_say_what_to_do(tmp_path, monkeypatch):
     with pytest.raises(FileNotFoundError, match="no result file at"):
         tb.load_result(tmp_path / "none.npz")
     assert path.read_bytes() == good  # reading never writes
+
+
+# -- numbers: numpy scalars are numbers, bools are not, and amplitudes are finite -----------------
+def test_initial_state_refuses_a_bad_amplitude_naming_it():
+    model = tb.Model(tb.CartesianLattice(1, 2, 4, 1.0), [tb.Bending(1.0, 1.0)])
+    for bad in (float("nan"), float("inf"), -float("inf"), -0.1, np.float32("nan")):
+        with pytest.raises(ValueError, match=r"amplitude must be a finite number >= 0, got"):
+            model.initial_state(0, amplitude=bad)
+    for bad in ("0.1", None, True, np.bool_(False), torch.tensor(0.1), [0.1]):
+        with pytest.raises(TypeError, match=r"amplitude must be a real number, got"):
+            model.initial_state(0, amplitude=bad)
+    with pytest.raises(ValueError, match="amplitude must be a finite number"):
+        model.initial_state([0, 1], amplitude=float("nan"))
+    assert torch.equal(model.initial_state(3, amplitude=0), model.reference_state())
+
+
+def test_seeds_are_integers_python_or_numpy_but_not_bools():
+    model = tb.Model(tb.CartesianLattice(1, 2, 4, 1.0), [tb.Bending(1.0, 1.0)])
+    q = model.initial_state(5)
+    assert torch.equal(model.initial_state(np.int64(5)), q) and torch.equal(model.initial_state(np.int32(5)), q)
+    assert torch.equal(model.initial_state(np.array([5, 6]))[0], q)
+    assert torch.equal(model.initial_state(torch.tensor([5, 6]))[0], q)
+    for bad in (True, np.bool_(True), 1.5, np.float64(5.0), "5", [0, True], torch.tensor([1.0])):
+        with pytest.raises(TypeError, match="seed must"):
+            model.initial_state(bad)
+    with pytest.raises(ValueError, match="seed: an empty sequence"):
+        model.initial_state([])
+    with pytest.raises(ValueError, match=r"seed must be in \[-2\*\*63, 2\*\*64\)"):
+        model.initial_state(2 ** 64)
+
+
+def test_numpy_scalars_are_accepted_wherever_python_numbers_are():
+    lat = tb.CartesianLattice(np.int64(1), np.int32(2), np.int64(4), np.float32(2.0), width=np.float64(1.0),
+                              height=np.float32(0.5))
+    ref = tb.CartesianLattice(1, 2, 4, 2.0, width=1.0, height=0.5)
+    assert torch.allclose(lat.base, ref.base)
+    assert tb.AxisymmetricLattice(np.int64(1), np.int64(3), np.int64(4), np.float32(2.0)).num_filaments == 3
+    terms = [tb.Bending(np.float32(1.0), np.float64(2.0)), tb.Springs(np.float32(1e-5)), tb.AxialLoad(np.int64(1))]
+    model = tb.Model(lat, terms, boundary=tb.Pinned(np.float32(10.0), twist=np.float64(0.1)))
+    plain = tb.Model(ref, [tb.Bending(1.0, 2.0), tb.Springs(float(np.float32(1e-5))), tb.AxialLoad(1)],
+                     boundary=tb.Pinned(10.0, twist=0.1))
+    q = model.initial_state(np.int64(2), amplitude=np.float32(0.25))
+    assert model.energy(q).item() == pytest.approx(plain.energy(plain.initial_state(2, 0.25)).item(), rel=1e-12)
+    assert tb.Containment(1.0, margin=np.float32(0.0)).margin == 0.0
+
+
+def test_bools_are_refused_where_numbers_are_expected():
+    cases = {
+        "l must be an integer": lambda: tb.CartesianLattice(np.bool_(True), 2, 4, 1.0),
+        "n must be an integer": lambda: tb.CartesianLattice(1, 2, True, 1.0),
+        "length must be a real number": lambda: tb.CartesianLattice(1, 2, 4, np.bool_(True)),
+        "b_int must be a number or a tensor": lambda: tb.Bending(np.bool_(True)),
+        "k must be a real number or array, got an array of dtype bool": lambda: tb.Springs(np.array([True])),
+        "margin must be a real number": lambda: tb.Containment(1.0, margin=True),
+    }
+    for message, make in cases.items():
+        with pytest.raises(TypeError, match=message):
+            make()

@@ -9,11 +9,12 @@ from __future__ import annotations
 import math
 import numbers
 
+import numpy as np
 import torch
 
 
 def check_int(name: str, value, minimum: int, hint: str = "") -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+    if not is_integer(value):
         raise TypeError(f"{name} must be an integer, got {value!r} ({type(value).__name__})")
     value = int(value)
     if value < minimum:
@@ -22,9 +23,29 @@ def check_int(name: str, value, minimum: int, hint: str = "") -> int:
     return value
 
 
+def is_integer(value) -> bool:
+    """A Python or numpy integer (np.int64(5) included), not a bool (np.bool_ included)."""
+    return not isinstance(value, (bool, np.bool_)) and isinstance(value, numbers.Integral)
+
+
+def is_real(value) -> bool:
+    """A Python or numpy real number (np.float32(1e-5) included), not a bool."""
+    return not isinstance(value, (bool, np.bool_)) and isinstance(value, numbers.Real)
+
+
+def check_nonnegative(name: str, value) -> float:
+    """A finite real number >= 0 (Python or numpy), as a float."""
+    if not is_real(value):
+        raise TypeError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
+    value = float(value)
+    if not math.isfinite(value) or value < 0:
+        raise ValueError(f"{name} must be a finite number >= 0, got {value}")
+    return value
+
+
 def check_positive(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} must be a real number, got {value!r}")
+    if not is_real(value):
+        raise TypeError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
     value = float(value)
     if not math.isfinite(value) or value <= 0:
         raise ValueError(f"{name} must be finite and > 0, got {value}")
@@ -36,7 +57,7 @@ def as_coefficient(name: str, value, nonnegative: bool) -> torch.Tensor:
 
     ``nonnegative`` is for stiffnesses and penalties; loads may have any sign.
     """
-    if isinstance(value, bool):
+    if isinstance(value, (bool, np.bool_)):
         raise TypeError(f"{name} must be a number or a tensor, got {value!r}")
     if isinstance(value, torch.Tensor):
         t = value.detach().clone()
@@ -46,6 +67,8 @@ def as_coefficient(name: str, value, nonnegative: bool) -> torch.Tensor:
     elif isinstance(value, numbers.Real):
         t = torch.tensor(float(value), dtype=torch.float64)
     else:
+        if isinstance(value, np.ndarray) and value.dtype.kind not in "iuf":
+            raise TypeError(f"{name} must be a real number or array, got an array of dtype {value.dtype}")
         try:
             t = torch.as_tensor(value, dtype=torch.float64)
         except (TypeError, ValueError, RuntimeError):

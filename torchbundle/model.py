@@ -4,9 +4,11 @@ from __future__ import annotations
 import copy
 from typing import Iterable, Sequence
 
+import numpy as np
 import torch
 from torch import nn
 
+from ._checks import check_nonnegative, is_integer
 from .boundary import BoundaryCondition, ClampedJoint
 from .energy.base import EnergyTerm
 from .energy.bending import Bending
@@ -244,7 +246,8 @@ class Model(nn.Module):
 
     # -- states -------------------------------------------------------------
     def initial_state(self, seed, amplitude: float = 0.05) -> torch.Tensor:
-        """Angles uniform in ``[-amplitude, amplitude]`` (MODEL.md §5).
+        """Angles uniform in ``[-amplitude, amplitude]`` (MODEL.md §5);
+        ``amplitude`` a finite number >= 0 (numpy scalars too).
 
         ``seed`` is an int (shape (2, F, n)) or a sequence of ints, one scene
         each (shape (S, 2, F, n)). A seed is required: a solve never starts
@@ -252,13 +255,23 @@ class Model(nn.Module):
         """
         if seed is None:
             raise ValueError("seed is required: initial states are never unseeded (MODEL.md §5)")
-        if isinstance(seed, (list, tuple)) or (isinstance(seed, torch.Tensor) and seed.ndim == 1):
-            return torch.stack([self.initial_state(int(s), amplitude) for s in seed])
-        if isinstance(seed, bool) or not isinstance(seed, int):
-            raise TypeError(f"seed must be an int or a sequence of ints, got {seed!r}")
-        gen = torch.Generator().manual_seed(int(seed))
+        amplitude = check_nonnegative("amplitude", amplitude)
+        if isinstance(seed, (list, tuple)) or (isinstance(seed, (torch.Tensor, np.ndarray)) and seed.ndim == 1):
+            if len(seed) == 0:
+                raise ValueError("seed: an empty sequence gives no scene; give an int or one int per scene")
+            if isinstance(seed, torch.Tensor):
+                if seed.is_floating_point() or seed.dtype == torch.bool:
+                    raise TypeError(f"seed must hold integers, got a tensor of dtype {seed.dtype}")
+                seed = seed.tolist()
+            return torch.stack([self.initial_state(s, amplitude) for s in seed])
+        if not is_integer(seed):
+            raise TypeError(f"seed must be an int or a sequence of ints, got {seed!r} ({type(seed).__name__})")
+        seed = int(seed)
+        if not -2 ** 63 <= seed < 2 ** 64:
+            raise ValueError(f"seed must be in [-2**63, 2**64), got {seed}")
+        gen = torch.Generator().manual_seed(seed)
         u = torch.rand(self.state_shape, generator=gen, dtype=torch.float64)
-        return ((2 * u - 1) * float(amplitude)).to(dtype=self.dtype, device=self.device)
+        return ((2 * u - 1) * amplitude).to(dtype=self.dtype, device=self.device)
 
     def reference_state(self, batch: Iterable[int] = ()) -> torch.Tensor:
         return torch.zeros(tuple(batch) + self.state_shape, dtype=self.dtype, device=self.device)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import torch
 
 from ..geometry import Geometry, safe_norm
+from .._checks import check_nonnegative
 from .base import EnergyTerm, zero_energy
 
 
@@ -130,10 +131,7 @@ class Containment(EnergyTerm):
     def __init__(self, c=1.0, margin: float = 0.0):
         super().__init__()
         self.coefficient("c", c, nonnegative=True, label="c")
-        if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not margin >= 0 \
-                or margin == float("inf"):
-            raise ValueError(f"margin must be a finite number >= 0, got {margin!r}")
-        self.margin = float(margin)
+        self.margin = check_nonnegative("margin", margin)
 
     def is_zero(self) -> bool:
         return bool((self.c == 0).all())
