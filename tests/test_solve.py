@@ -85,14 +85,37 @@ def test_thesis_clamp_converges_to_clamped_length():
     assert 0.8 < np.log2(errs_cont[1] / errs_cont[2]) < 1.3
 
 
+def assert_falls_monotonically(history, final):
+    """``history`` (accepted energies in order) never rises by more than
+    rounding, has more than 5 entries, and ends at ``final``."""
+    h = np.asarray(history, dtype=np.float64)
+    assert h.ndim == 1 and len(h) > 5, h.shape
+    rises = np.flatnonzero(np.diff(h) > 1e-12 * np.abs(h[:-1]))
+    assert rises.size == 0, f"energy rose at step {rises[0] + 1}: {h[rises[0]]!r} -> {h[rises[0] + 1]!r}"
+    assert h[-1] == pytest.approx(final, rel=1e-12)
+
+
 def test_energy_falls_monotonically():
+    """Every solver's history of accepted energies, for one state and for
+    each scene of a batch of two (a list of per-scene lists)."""
     model = rod(32, 1.3 * P_EULER, tb.Pinned(1e3))
-    for method in ("lbfgs", "batched"):
+    for method in ("lbfgs", "scipy", "batched"):
         res = tb.minimize(model, model.initial_state(1), method=method, gtol=1e-6)
-        h = np.asarray(res.history if method == "lbfgs" else res.history)
-        assert len(h) > 5
-        assert np.all(np.diff(h) <= 1e-12 * np.abs(h[:-1]))
-        assert h[-1] == pytest.approx(model.energy(res.q).item(), rel=1e-12)
+        assert_falls_monotonically(res.history, model.energy(res.q).item())
+    res = tb.minimize(model, model.initial_state([1, 2]), method="batched", gtol=1e-6)
+    assert len(res.history) == 2
+    for s in range(2):
+        assert_falls_monotonically(res.history[s], model.energy(res.q[s]).item())
+
+
+def test_the_monotonic_check_can_fail():
+    """The check above is not vacuous: a rise, a short or a 2-D history, and a
+    last entry that is not the final energy each fail it."""
+    good = [5.0, 4.0, 3.0, 2.5, 2.0, 1.9, 1.8]
+    assert_falls_monotonically(good, 1.8)
+    for bad, final in ((good[:3] + [3.5] + good[3:], 1.8), (good[:4], 2.5), ([good, good], 1.8), (good, 1.7)):
+        with pytest.raises(AssertionError):
+            assert_falls_monotonically(bad, final)
 
 
 def test_both_solvers_reach_the_same_minimum_on_a_small_bundle():
