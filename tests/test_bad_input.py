@@ -396,3 +396,14 @@ def test_bools_are_refused_where_numbers_are_expected():
     for message, make in cases.items():
         with pytest.raises(TypeError, match=message):
             make()
+
+
+def test_energy_and_grad_checks_q_before_touching_it():
+    """Found by tests/test_properties.py: a list gave AttributeError ('detach')
+    and an integer tensor a RuntimeError from requires_grad_."""
+    model = tb.Model(tb.CartesianLattice(1, 2, 4, 1.0), [tb.Bending(1.0, 1.0)])
+    q = model.initial_state(0)
+    with pytest.raises(TypeError, match=r"q must be a torch.Tensor"):
+        model.energy_and_grad(q.tolist())
+    with pytest.raises(TypeError, match=r"q must be a floating-point tensor, got dtype torch.int64"):
+        model.energy_and_grad(q.to(torch.int64))

@@ -235,9 +235,10 @@ class Model(nn.Module):
 
     def energy_and_grad(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Total energy (...) and its gradient with respect to q (..., 2, F, n)."""
-        compiled = self.__dict__.get("_compiled")
+        q = self._check_batch(self.check_state(q)).detach()  # before detach/requires_grad: a list or an int
+        compiled = self.__dict__.get("_compiled")             # tensor is a TypeError naming q, not a crash
         if compiled is not None:
-            return compiled.energy_and_grad(self, self._check_batch(self.check_state(q.detach())))
+            return compiled.energy_and_grad(self, q)
         with torch.enable_grad():
             qq = q.detach().requires_grad_(True)
             e = self.energy(qq)
