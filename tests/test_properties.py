@@ -26,7 +26,7 @@ F64, F32 = torch.float64, torch.float32
 
 
 def both_profiles(make):
-    """(fast test, slow test) of one property ``make(settings)``."""
+    """(fast test, slow test): the property ``make()`` returns, under each profile."""
     return FAST(make()), pytest.mark.slow(LONG(make()))
 
 
@@ -134,7 +134,8 @@ def _multi_dim_batch_equals_loop():
     return test
 
 
-test_any_batch_shape_equals_a_loop, test_any_batch_shape_equals_a_loop_long = both_profiles(_multi_dim_batch_equals_loop)
+test_any_batch_shape_equals_a_loop, test_any_batch_shape_equals_a_loop_long = both_profiles(
+    _multi_dim_batch_equals_loop)
 
 
 # -- every rejected input raises ValueError or TypeError naming the argument --------------------

@@ -27,5 +27,6 @@ __all__ = [
     "BoundaryCondition", "Pinned", "Clamped", "ClampedJoint",
     "Model", "Geometry", "tangents", "positions", "compile", "uncompile", "is_compiled",
     "minimize", "Result", "IterationInfo", "NonFiniteError", "grad_rms", "scipy_objective", "scipy_hessp",
-    "testing", "load_result", "ResultFileError", "analysis", "stability", "continuation", "seed_consistency", "__version__",
+    "testing", "load_result", "ResultFileError", "analysis", "stability", "continuation", "seed_consistency",
+    "__version__",
 ]
