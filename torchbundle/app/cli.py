@@ -627,11 +627,11 @@ def _complete(outdir: Path, cfg, chash: str, mode: str) -> dict | None:
             log.warning("%s: %s, listed in summary.json, is missing: redoing the scene", outdir, name)
             return None
     if "result" in files:
-        from ..io import load_result
+        from ..io import ResultFileError, load_result
 
         try:
             load_result(outdir / files["result"])
-        except (ValueError, KeyError, OSError) as exc:
+        except (ResultFileError, OSError) as exc:  # every malformed result file is a ResultFileError
             log.warning("%s: redoing the scene: %s", outdir, exc)
             return None
     status = s.get("status", "converged" if s.get("converged", True) else "not_converged")
