@@ -1,4 +1,4 @@
-"""Naive loop implementations of MODEL.md, written from the spec and
+"""Naive loop implementations of docs/model.md, written from the spec and
 independently of the vectorised code, for comparison on random states."""
 from __future__ import annotations
 

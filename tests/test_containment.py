@@ -194,7 +194,7 @@ def test_bad_input():
 
 # -- the thesis's breakthrough (thesis 6.1, 6.3.2) ------------------------------
 def breakthrough_model(containment: bool):
-    """Axisymmetric 3×8, n = 12, the literal reading of MODEL.md §6 (B_int 0.01,
+    """Axisymmetric 3×8, n = 12, the literal reading of docs/model.md §7 (B_int 0.01,
     B_ext 0.1, K 1e-4, C3 10, L 2.6) under a radial pinch N_p = 0.2."""
     lat = tb.AxisymmetricLattice(3, 8, 12, 2.6)
     terms = [tb.Bending(0.01, 0.1), tb.Springs(1e-4), tb.NonOverlap(1e-3, 1.0), tb.RadialPinchLoad(0.2)]

@@ -32,7 +32,7 @@ def test_curvature_of_a_circular_arc(bent):
     # κ = (2/r) tan(ψ/2) at every joint: the discrete circle's curvature, → ψ/r.
     np.testing.assert_allclose(kappa[:, 1:-1], 2 / r * math.tan(psi / 2), rtol=1e-12)
     assert (kappa[:, [0, -1]] == 0).all()
-    # The bending energy is Σ (2B/r) tan²(ψ/2) = Σ (B r / 2) κ², MODEL.md §3.
+    # The bending energy is Σ (2B/r) tan²(ψ/2) = Σ (B r / 2) κ², docs/model.md §3.
     e = model.energy(q)
     b = torch.where(model.lattice.stiff, 10.0, 1.0).numpy()
     np.testing.assert_allclose(float(e), (b[:, None] * r / 2 * kappa[:, 1:-1] ** 2).sum(), rtol=1e-12)

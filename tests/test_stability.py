@@ -61,14 +61,14 @@ def assert_clean_outcome(res, model, time_limit=None):
 # ---------------------------------------------------------------------------
 
 def naive_bending(q, r):
-    """MODEL.md §3 bending with the cancelling form ``1 - p`` (what not to do)."""
+    """docs/model.md §3 bending with the cancelling form ``1 - p`` (what not to do)."""
     t = tb.tangents(q)
     p = (t[..., :-1, :] * t[..., 1:, :]).sum(-1)
     return (2.0 / r) * ((1 - p) / (1 + p)).sum()
 
 
 def vector_bending(q, r):
-    """MODEL.md §3's cancellation-free vector form ``|t - t'|² / |t + t'|²``."""
+    """docs/model.md §3's cancellation-free vector form ``|t - t'|² / |t + t'|²``."""
     t = tb.tangents(q)
     dm, dp = t[..., :-1, :] - t[..., 1:, :], t[..., :-1, :] + t[..., 1:, :]
     return (2.0 / r) * ((dm * dm).sum(-1) / (dp * dp).sum(-1)).sum()
@@ -113,7 +113,7 @@ def test_fold_energy_and_gradient_are_finite(dtype, gap, angle):
     e, g = model.energy_and_grad(q)
     assert torch.isfinite(e) and torch.isfinite(g).all()
     if dtype == F64 and 0 < gap <= 1e-3:
-        # float64 bends by MODEL.md's |t-t'|²/|t+t'|² (chord_ratio), exact to rounding at a fold:
+        # float64 bends by docs/model.md's |t-t'|²/|t+t'|² (chord_ratio), exact to rounding at a fold:
         # (2B/r) cot²(gap/2) = 8 cot²(gap/2), 3.2e19 at gap 1e-9
         assert e.item() == pytest.approx(8 / math.tan(gap / 2) ** 2, rel=1e-6)
     if gap <= 1e-9:
@@ -197,7 +197,7 @@ def test_float32_fold_that_overflows_is_a_clear_error():
 @pytest.mark.parametrize("dtype", [F64, F32])
 @pytest.mark.parametrize("c2", [1.0, 100.0, 800.0])
 def test_penalty_gradient_never_nan(dtype, c2):
-    """h(u) of MODEL.md §3 on extreme u. Where exp(C2) overflows (float32 C2 = 100,
+    """h(u) of docs/model.md §3 on extreme u. Where exp(C2) overflows (float32 C2 = 100,
     float64 C2 = 800) the energy of an inverted tetrahedron is +inf, but the
     gradient at every u ≥ -1 stays exact: before the double-where fix it was
     NaN there, at the reference state u = 1 too."""
@@ -839,7 +839,7 @@ def test_triangulated_energies_invariant_under_any_rotation(seed, count, beta, n
     same = {frozenset(c) for c in lat.cells.tolist()} == {frozenset(c) for c in lat_r.cells.tolist()}
     assume(same and torch.equal(lat.boundary, lat_r.boundary))
     # Qhull may list a triangle from another first vertex (3 in 4 cases here),
-    # and MODEL.md's prism cut P1-P3 starts at vertex a: other tetrahedra, so
+    # and docs/model.md's prism cut P1-P3 starts at vertex a: other tetrahedra, so
     # another penalty for a deformed state. Give both the same vertex order.
     lat_r.cells = lat.cells.clone()
     try:

@@ -1,4 +1,4 @@
-"""Measured cross-sections and uniform packing (thesis 7.4; MODEL.md §2):
+"""Measured cross-sections and uniform packing (thesis 7.4; docs/model.md §2):
 the triangulated and hexagonal lattices under every term, boundary
 condition, solver, render and analysis measure, unchanged."""
 import math

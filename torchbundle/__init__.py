@@ -1,7 +1,7 @@
 """torchbundle: static shapes of elastic filament bundles under load.
 
-A PyTorch implementation of the discrete-rod bundle model of ``thesis.md``,
-specified exactly in ``MODEL.md``. Build a :class:`Model` from a lattice,
+A PyTorch implementation of the discrete-rod bundle model of the thesis
+*Deformation of Filament Bundles*, as written down in ``docs/model.md``. Build a :class:`Model` from a lattice,
 energy terms and boundary conditions, then :func:`minimize` it.
 """
 from .boundary import BoundaryCondition, Clamped, ClampedJoint, Pinned

@@ -1,4 +1,4 @@
-"""Boundary conditions at the far end (MODEL.md §4). Node 0 is always fixed
+"""Boundary conditions at the far end (docs/model.md §4). Node 0 is always fixed
 by construction; these are penalties on the last node and the end edges."""
 from __future__ import annotations
 
@@ -43,7 +43,7 @@ class Clamped(BoundaryCondition):
     """The thesis's clamp: ``E = C3 Σ_f (θ[f,1]² + φ[f,1]² + θ[f,n]² + φ[f,n]²)``.
 
     It makes the first and last edges rigid along +x, so the clamped length is
-    ``L - r`` and the Euler load tends to ``4π²B/(L-r)²`` (MODEL.md §4)."""
+    ``L - r`` and the Euler load tends to ``4π²B/(L-r)²`` (docs/model.md §4)."""
 
     name = "clamped"
 

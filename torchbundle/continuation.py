@@ -273,7 +273,7 @@ def seed_consistency(build: Callable, loads: Sequence[float], seeds: Sequence[in
     """Critical load by seed consistency (thesis 8.2.2).
 
     Each load is solved from ``S = len(seeds)`` random initial states
-    (``model.initial_state(seeds, amplitude)``, MODEL.md §5) by the batched
+    (``model.initial_state(seeds, amplitude)``, docs/model.md §5) by the batched
     L-BFGS, one solve for all seeds; the fraction of seeds labelled ``label``
     by :func:`~torchbundle.analysis.classify` is recorded, and the critical
     load is the lowest load whose fraction is ``>= level``.

@@ -1,4 +1,4 @@
-"""Angles -> tangents -> nodes (MODEL.md §1), and the geometry a term sees.
+"""Angles -> tangents -> nodes (docs/model.md §1), and the geometry a term sees.
 
 Two layouts of the same numbers:
 
@@ -48,7 +48,7 @@ def half_angle_ratio(theta1, phi1, theta2, phi2):
     """``(1 - p)/(1 + p)`` with ``p = t1·t2``, from the angles, cancellation-free.
 
     ``1 - p = 2 sin²((φ1-φ2)/2) + 2 cos φ1 cos φ2 sin²((θ1-θ2)/2)`` (the
-    haversine form). It equals MODEL.md §3's ``|t1-t2|²/|t1+t2|²``, and, like
+    haversine form). It equals docs/model.md §3's ``|t1-t2|²/|t1+t2|²``, and, like
     it, keeps full relative precision at small angles, where ``1 - p`` would
     cancel. Near a fold (``p -> -1``) the denominator ``1 + p = 2 - (1 - p)``
     is clamped at a tiny positive value, so the energy is huge but finite and
@@ -67,7 +67,7 @@ def fold_floor(dtype: torch.dtype) -> float:
 
 
 def chord_ratio(tc: torch.Tensor) -> torch.Tensor:
-    """MODEL.md §3's ``|t_k - t_{k+1}|² / |t_k + t_{k+1}|²`` per joint,
+    """docs/model.md §3's ``|t_k - t_{k+1}|² / |t_k + t_{k+1}|²`` per joint,
     (..., F, n-1), from component-first tangents (..., 3, F, n).
 
     Trig-free, so compiled code reuses the tangents. Its relative error at a

@@ -1,4 +1,4 @@
-"""Lattices: where the filaments start and which of them interact (MODEL.md §2).
+"""Lattices: where the filaments start and which of them interact (docs/model.md §2).
 
 A lattice is an ``nn.Module`` whose buffers hold the cross-section data that
 every energy term works from:
@@ -105,7 +105,7 @@ class Lattice(nn.Module):
 
 
 class CartesianLattice(Lattice):
-    """``l`` rows (z) by ``m`` columns (y) of filaments, MODEL.md §2.
+    """``l`` rows (z) by ``m`` columns (y) of filaments, docs/model.md §2.
 
     Filament ``f = (i-1)*m + (j-1)``; base ``(0, (j-1) W/(m-1), (i-1) H/(l-1))``.
     ``l = m = 1`` is a single filament.
@@ -135,7 +135,7 @@ class CartesianLattice(Lattice):
         face_y = np.where(j == m - 1, 1.0, 0.0) - np.where(j == 0, 1.0, 0.0) if m > 1 else np.zeros(l * m)
         face_z = np.where(i == l - 1, 1.0, 0.0) - np.where(i == 0, 1.0, 0.0) if l > 1 else np.zeros(l * m)
         axis = base[:, 1:].mean(axis=0)
-        # MODEL.md §3 rotation: -e_y on top, +e_y on bottom, -e_z on left, +e_z on right.
+        # docs/model.md §3 rotation: -e_y on top, +e_y on bottom, -e_z on left, +e_z on right.
         tangent = np.zeros((l * m, 3))
         tangent[:, 1] = -face_z
         tangent[:, 2] = face_y
@@ -147,7 +147,7 @@ class CartesianLattice(Lattice):
 
 
 class AxisymmetricLattice(Lattice):
-    """``l`` concentric rings of ``m`` filaments, MODEL.md §2.
+    """``l`` concentric rings of ``m`` filaments, docs/model.md §2.
 
     ``R_i = i Rad / l``, ``α_j = 2π (j-1)/m``; ring ``l`` is the stiff sheath.
     """
@@ -183,7 +183,7 @@ class AxisymmetricLattice(Lattice):
 
 
 class TriangulatedLattice(Lattice):
-    """Any cross-section: filaments at ``points`` (F, 2) = (y, z), MODEL.md §2.
+    """Any cross-section: filaments at ``points`` (F, 2) = (y, z), docs/model.md §2.
 
     Pairs are the Delaunay edges, cells its triangles (counter-clockwise).
     ``stiff`` defaults to the convex-hull vertices, which are also the boundary.

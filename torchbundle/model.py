@@ -25,7 +25,7 @@ class Model(nn.Module):
             computes only what it uses (their energy is then not reported).
         dtype: floating dtype of the reference data (float64 by default).
 
-    The state ``q`` has shape ``(..., 2, F, n)`` (MODEL.md §1); leading
+    The state ``q`` has shape ``(..., 2, F, n)`` (docs/model.md §1); leading
     dimensions are a batch of scenes, and coefficients given as tensors of
     shape ``(S,)`` give each scene its own value.
     """
@@ -147,14 +147,14 @@ class Model(nn.Module):
 
     # -- states -------------------------------------------------------------
     def initial_state(self, seed, amplitude: float = 0.05) -> torch.Tensor:
-        """Angles uniform in ``[-amplitude, amplitude]`` (MODEL.md §5).
+        """Angles uniform in ``[-amplitude, amplitude]`` (docs/model.md §5).
 
         ``seed`` is an int (shape (2, F, n)) or a sequence of ints, one scene
         each (shape (S, 2, F, n)). A seed is required: a solve never starts
         from an unseeded state.
         """
         if seed is None:
-            raise ValueError("seed is required: initial states are never unseeded (MODEL.md §5)")
+            raise ValueError("seed is required: initial states are never unseeded (docs/model.md §5)")
         if isinstance(seed, (list, tuple)) or (isinstance(seed, torch.Tensor) and seed.ndim == 1):
             return torch.stack([self.initial_state(int(s), amplitude) for s in seed])
         if isinstance(seed, bool) or not isinstance(seed, int):

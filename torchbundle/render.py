@@ -108,7 +108,7 @@ def point_fields(model, q: torch.Tensor) -> dict[str, np.ndarray]:
     """Per-node fields of one state ``q`` (2, F, n), each (F, n+1):
 
     * ``curvature``: ``κ = (2/r) tan(ψ/2)`` at joints ``k = 1..n-1`` (ψ the
-      angle between the adjacent edges; MODEL.md §3's bending density is
+      angle between the adjacent edges; docs/model.md §3's bending density is
       ``tan²(ψ/2)``); 0 at the end nodes, which have no joint;
     * ``displacement``: ``|x - x_ref|``;
     * ``radial_displacement``: change of the distance from the lattice axis;

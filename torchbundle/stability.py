@@ -3,7 +3,7 @@
 A state ``q`` (2, F, n) is a stable equilibrium when the gradient vanishes and
 the Hessian ``H = ∂²E/∂q²`` is positive definite. The lowest eigenpairs of
 ``H`` are computed from Hessian-vector products by double backward (autograd
-only, MODEL.md's energy is never differentiated by hand); for a large model
+only, docs/model.md's energy is never differentiated by hand); for a large model
 the dense Hessian is never formed: SciPy's ``eigsh`` (ARPACK Lanczos,
 ``which="SA"``) works on a :class:`scipy.sparse.linalg.LinearOperator`.
 (LOBPCG was tried and dropped: without a preconditioner it did not reach

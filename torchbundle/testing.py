@@ -15,7 +15,7 @@ went wrong, so that a user's pytest checks a custom term in three lines::
   term's energy on random states (autograd's gradient against central
   finite differences).
 * :func:`assert_reference_stationary`: at the straight reference state
-  ``q = 0`` (MODEL.md §1) the energy is zero and its gradient vanishes,
+  ``q = 0`` (docs/model.md §1) the energy is zero and its gradient vanishes,
   which holds for elastic terms and constraints (bending, springs, pinned,
   clamped, containment), not for loads.
 * :func:`assert_batched_equals_loop`: a batch of states ``(S, 2, F, n)``,

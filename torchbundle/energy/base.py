@@ -31,7 +31,7 @@ What a term sees (:class:`~torchbundle.Geometry`), for a state ``q`` of
 shape ``(..., 2, F, n)`` (leading dimensions are a batch of scenes):
 
 * ``geom.q`` (..., 2, F, n): angles θ = ``q[..., 0, :, :]``, φ = ``q[..., 1, :, :]``
-  (also ``geom.theta``, ``geom.phi``, (..., F, n)); MODEL.md §1;
+  (also ``geom.theta``, ``geom.phi``, (..., F, n)); docs/model.md §1;
 * ``geom.t`` (..., F, n, 3): unit tangents of the edges;
 * ``geom.x`` (..., F, n+1, 3): nodes, ``x[..., f, 0, :] = base[f]`` fixed;
   ``geom.x_after``/``geom.x_before`` (..., F, n, 3): nodes ``k`` and ``k-1``

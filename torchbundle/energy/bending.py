@@ -1,4 +1,4 @@
-"""Bending energy of the filaments (MODEL.md §3, thesis (5.4))."""
+"""Bending energy of the filaments (docs/model.md §3, thesis (5.4))."""
 from __future__ import annotations
 
 import torch
@@ -31,7 +31,7 @@ class Bending(EnergyTerm):
     def density(self, geom: Geometry) -> torch.Tensor:
         """``(1-p)/(1+p)`` per joint, (..., F, n-1).
 
-        In float64, MODEL.md's ``|t-t'|²/|t+t'|²`` from the tangents the other
+        In float64, docs/model.md's ``|t-t'|²/|t+t'|²`` from the tangents the other
         terms use too (no trig of its own: in a compiled graph this is most of
         the bending's cost); in lower precisions the haversine form, which
         keeps full precision at every joint angle

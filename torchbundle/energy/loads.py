@@ -1,4 +1,4 @@
-"""Load potentials (MODEL.md §3, thesis 5.4): axial, pinch, radial pinch, rotation.
+"""Load potentials (docs/model.md §3, thesis 5.4): axial, pinch, radial pinch, rotation.
 
 Each is the work potential of a dead load: a force ``F`` on a node gives
 ``E = -F·u``, with ``u`` the node's displacement from its reference position.

@@ -1,4 +1,4 @@
-"""The tetrahedral-volume penalty that keeps filaments from crossing (MODEL.md §3, thesis 5.3)."""
+"""The tetrahedral-volume penalty that keeps filaments from crossing (docs/model.md §3, thesis 5.3)."""
 from __future__ import annotations
 
 import torch
@@ -8,7 +8,7 @@ from .base import EnergyTerm, per_scene
 
 # Corner tetrahedra of a quad cell's hexahedron between layers k-1 and k, as
 # (cell column, layer) for the corner o and the ends of e1, e2, e3; columns
-# 0..3 are a, b, c, d and layer 1 is k, 0 is k-1 (MODEL.md §3, T1-T4).
+# 0..3 are a, b, c, d and layer 1 is k, 0 is k-1 (docs/model.md §3, T1-T4).
 QUAD_TETS = (
     ((0, 1), (0, 0), (1, 1), (2, 1)),  # T1: o = a_k
     ((1, 0), (1, 1), (0, 0), (3, 0)),  # T2: o = b_{k-1}

@@ -1,4 +1,4 @@
-"""Straight and diagonal springs between neighbouring filaments (MODEL.md §3, thesis 5.2)."""
+"""Straight and diagonal springs between neighbouring filaments (docs/model.md §3, thesis 5.2)."""
 from __future__ import annotations
 
 import torch
