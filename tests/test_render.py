@@ -80,38 +80,72 @@ def _pixels(path):
     return np.asarray(Image.open(path).convert("RGB")).astype(int)
 
 
-def _content(img):
-    h, w = img.shape[:2]
-    # the colour bar: on the right of the (wide) side view, at the bottom of the end view
-    return img[:, : int(0.84 * w)] if w > h else img[: int(0.8 * h)]
-
-
 def _grey(img):
     r, g, b = img[..., 0], img[..., 1], img[..., 2]
     spread = np.maximum(np.maximum(r, g), b) - np.minimum(np.minimum(r, g), b)
-    return (spread < 8) & (r < 245) & (r > 60)
+    return (spread < 8) & (r < 235) & (r > 60)
 
 
-def test_render_shows_the_bundle(bent, tmp_path):
+def _colourful(img):
+    return (img.max(-1) - img.min(-1)) > 40  # viridis colours of the interior filaments
+
+
+def _panels(img):
+    """The two view panels and the colour bar of a figure, found as the
+    column runs that hold colour: (side, end, bar), each an image slice."""
+    cols = _colourful(img).any(0)
+    runs, start = [], None
+    for i, c in enumerate(np.append(cols, False)):
+        if c and start is None:
+            start = i
+        elif not c and start is not None:
+            runs.append((start, i))
+            start = None
+    runs = [r for r in runs if r[1] - r[0] > 8]
+    assert len(runs) == 3, runs  # side view, end view, colour bar
+    return [img[:, a:b] for a, b in runs]
+
+
+def test_render_writes_one_figure_with_both_views_and_one_colour_bar(bent, tmp_path):
     model, q, _ = bent
-    paths = render.render_views(model, q, tmp_path, side_size=(480, 160), end_size=(240, 240),
-                                hide_stiff_in_end_view=True)
-    side, end = _pixels(paths["side_png"]), _pixels(paths["end_png"])
-    assert side.shape == (160, 480, 3) and end.shape == (240, 240, 3)
-    bg = np.array([255, 255, 255])
-    for img in (side, end):
-        c = _content(img)
-        drawn = np.abs(c - bg).sum(-1) > 30
-        assert 0.03 < drawn.mean() < 0.9  # the bundle is there, and it is not all of the picture
-        colourful = (c.max(-1) - c.min(-1)) > 40  # viridis colours of the interior filaments
-        assert colourful.mean() > 0.01
-        assert c[drawn].std() > 10  # shading and the colour map, not a flat fill
-    # The stiff sheath is grey in the side view and left out of the end view.
-    assert _grey(_content(side)).mean() > 0.01
-    all_end = _pixels(render.render_views(model, q, tmp_path, end_size=(240, 240), side_size=(64, 32),
-                                          hide_stiff_in_end_view=False, prefix="all_")["end_png"])
-    assert _grey(_content(all_end)).mean() > _grey(_content(end)).mean() + 0.01
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["all_end.png", "all_side.png", "end.png", "side.png"]
+    paths = render.render_views(model, q, tmp_path, size=(900, 400), name="bent", label="arc")
+    assert list(paths) == ["png"] and paths["png"] == tmp_path / "bundle.png"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle.png"]
+    img = _pixels(paths["png"])
+    assert img.shape[1] <= 900 and img.shape[0] <= 400 and img.shape[2] == 3
+    side, end, bar = _panels(img)
+    for view in (side, end):
+        drawn = np.abs(view - 255).sum(-1) > 30
+        assert drawn.mean() > 0.05  # the camera is fitted: the bundle fills its panel
+        assert view[drawn].std() > 10  # shading and the colour map, not a flat fill
+    # The stiff sheath is a light grey outline in both views.
+    assert _grey(side).mean() > 0.005 and _grey(end).mean() > 0.005
+    # One colour bar: a column whose colour runs through the map from top to bottom.
+    column = bar[:, bar.shape[1] // 2][_colourful(bar[:, bar.shape[1] // 2][:, None])[:, 0]]
+    assert len(column) > 0.4 * img.shape[0] and np.abs(np.diff(column, axis=0)).sum(-1).max() < 60
+
+
+@pytest.mark.slow
+def test_sheath_can_be_left_out_of_the_end_view(bent, tmp_path):
+    model, q, _ = bent
+    shown, hidden = (_panels(_pixels(render.render_views(model, q, tmp_path, size=(900, 400), prefix=f"{h}_",
+                                                         hide_stiff_in_end_view=h)["png"]))[1] for h in (False, True))
+    assert _grey(hidden).mean() < _grey(shown).mean() - 0.004
+
+
+def test_colour_range_is_shared_and_stated():
+    assert render._ticks(0.0, 1.296)[0] == 0.0 and render._ticks(0.0, 1.296)[-1] == 1.296
+    assert render._ticks(0.0, 1.296)[1:-1] == pytest.approx([0.4, 0.8])
+    assert render._ticks(-0.05, 0.3) == pytest.approx([-0.05, 0.0, 0.1, 0.2, 0.3])
+
+
+def test_title_names_the_loads():
+    lat = tb.AxisymmetricLattice(2, 6, 4, 1.0)
+    model = tb.Model(lat, [tb.AxialLoad(0.4), tb.RadialPinchLoad(0.1), tb.RotationLoad(0.0)], tb.Pinned(10.0))
+    assert render.load_text(model) == r"$N_x$ = 0.4, $N_p$ = 0.1"
+    assert render.load_text(tb.Model(lat, [tb.Bending()])) == "no load"
+    batch = tb.Model(lat, [tb.AxialLoad(torch.tensor([0.1, 0.2]))], tb.Pinned(10.0, twist=0.3))
+    assert render.load_text(batch) == r"$N_x$ per scene, twist = 0.3"
 
 
 def test_render_rejects_bad_options(bent, tmp_path):
@@ -120,10 +154,14 @@ def test_render_rejects_bad_options(bent, tmp_path):
         render.render_views(model, q, tmp_path, field="stress")
     with pytest.raises(ValueError, match="render.stiff_opacity"):
         render.render_views(model, q, tmp_path, stiff_opacity=2)
-    with pytest.raises(ValueError, match="render.side_size"):
-        render.render_views(model, q, tmp_path, side_size=(10,))
+    with pytest.raises(ValueError, match=r"render.size must be \[width, height\]"):
+        render.render_views(model, q, tmp_path, size=(10,))
+    with pytest.raises(ValueError, match="render.size"):
+        render.render_views(model, q, tmp_path, size=(100, 100))
     with pytest.raises(ValueError, match="render.tube_radius"):
         render.render_views(model, q, tmp_path, tube_radius=-1.0)
+    with pytest.raises(TypeError, match="side_size"):
+        render.render_views(model, q, tmp_path, side_size=(10, 10))
     assert not list(tmp_path.iterdir())
 
 

@@ -190,148 +190,259 @@ def write_vtm(path, model, q: torch.Tensor) -> Path:
 
 
 # -- renders ------------------------------------------------------------------
-def _merged_lines(x: np.ndarray, values: np.ndarray, name: str, which: np.ndarray):
-    import pyvista as pv
+FIELD_TITLES = {"curvature": "curvature κ", "displacement": "displacement |x − x₀|",
+                "radial_displacement": "radial displacement Δρ", "x": "axial position x"}
+# (term name, coefficient, symbol in the title) of every load a title reports.
+LOAD_SYMBOLS = (("axial", "force", r"$N_x$"), ("pinch", "force_y", r"$N_y$"), ("pinch", "force_z", r"$N_z$"),
+                ("radial_pinch", "force", r"$N_p$"), ("rotation", "force", r"$N_\mathrm{rot}$"),
+                ("pinned", "twist", "twist"))
+# The two views: the camera's direction and up vector. Side: looking along +y
+# at the x-z plane (x to the right); end: looking down the axis from the far
+# end towards the base (y to the right, z up, as in a cross-section plot).
+SIDE_AZIMUTH = 30.0  # degrees the side view turns towards the far end, so that the rings open into ellipses
+_a = np.radians(SIDE_AZIMUTH)
+VIEWS = {"side": ((-float(np.sin(_a)), float(np.cos(_a)), 0.0), (0.0, 0.0, 1.0), (None, "z")),
+         "end": ((-1.0, 0.0, 0.0), (0.0, 0.0, 1.0), ("y", "z"))}
 
-    idx = np.nonzero(which)[0]
-    if len(idx) == 0:
-        return None
-    npts = x.shape[1]
-    pts = x[idx].reshape(-1, 3)
-    lines = np.concatenate([np.concatenate([[npts], i * npts + np.arange(npts)]) for i in range(len(idx))])
-    poly = pv.PolyData(pts)
-    poly.lines = lines.astype(np.int64)
-    poly.point_data[name] = values[idx].reshape(-1)
-    return poly
+
+def load_text(model) -> str:
+    """The model's non-zero loads as ``"N_x = 0.4, N_p = 0.1"`` (mathtext symbols), for titles."""
+    parts = []
+    for name, attr, sym in LOAD_SYMBOLS:
+        term = model.term(name)
+        if term is None:
+            continue
+        v = getattr(term, attr)
+        if v.ndim:
+            parts.append(f"{sym} per scene")
+        elif float(v) != 0:
+            parts.append(f"{sym} = {float(v):.4g}")
+    return ", ".join(parts) if parts else "no load"
 
 
 def _default_tube_radius(lattice) -> float:
+    """0.1 of the median neighbour distance: thin enough that neighbouring
+    filaments stay apart in both views (0.02 L for a lone filament)."""
     base = lattice.base[:, 1:].cpu().numpy()
     pairs = lattice.pairs.cpu().numpy()
     if len(pairs):
         d = np.linalg.norm(base[pairs[:, 1]] - base[pairs[:, 0]], axis=-1)
-        return 0.3 * float(np.median(d))
+        return 0.1 * float(np.median(d))
     return 0.02 * lattice.length
 
 
-def _frame(pl, meshes, w: int, h: int, content) -> None:
-    """Fit the meshes into the top-left ``content = (fw, fh)`` fraction of a
-    parallel view (the colour bar takes the rest), with a small margin."""
-    cam = pl.camera
-    pts = np.concatenate([np.asarray(m.points) for m in meshes]) if meshes else np.zeros((1, 3))
-    d = np.asarray(cam.direction, dtype=float)
-    up = np.asarray(cam.up, dtype=float)
-    up = up - d * (up @ d)
-    up /= np.linalg.norm(up)
-    right = np.cross(d, up)
-    centre = 0.5 * (pts.min(0) + pts.max(0))
-    u, v = (pts - centre) @ right, (pts - centre) @ up
-    half_w, half_h = max(np.abs(u).max(), 1e-9), max(np.abs(v).max(), 1e-9)
-    fw, fh = content
-    scale = 1.08 * max(half_h / fh, half_w / (fw * w / h))  # parallel_scale is half the view's height
-    # Move the view so the bundle sits in the middle of the content area.
-    focal = centre + right * (1 - fw) * scale * (w / h) - up * (1 - fh) * scale
-    dist = max(np.ptp(pts @ d), 1.0) * 4 + 1.0
-    cam.focal_point = focal.tolist()
-    cam.position = (focal - d * dist).tolist()
-    cam.parallel_scale = scale
-    pl.reset_camera_clipping_range()
-
-
-def check_options(field: str = "curvature", stiff_opacity: float = 0.35, side_size=(1600, 500), end_size=(700, 700),
+def check_options(field: str = "curvature", stiff_opacity: float = 0.3, size=(1800, 760),
                   tube_radius: float | None = None, **_) -> None:
     """Validate render options (the ``render`` config group); ValueError names the key."""
     if field not in FIELDS:
         raise ValueError(f"render.field must be one of {FIELDS}, got {field!r}")
     if not (0.0 <= float(stiff_opacity) <= 1.0):
         raise ValueError(f"render.stiff_opacity must be in [0, 1], got {stiff_opacity}")
-    for nm, size in (("side_size", side_size), ("end_size", end_size)):
-        if len(size) != 2 or min(int(s) for s in size) < 16:
-            raise ValueError(f"render.{nm} must be [width, height] of at least 16 pixels, got {list(size)}")
+    if len(size) != 2 or int(size[0]) < 400 or int(size[1]) < 240:
+        raise ValueError(f"render.size must be [width, height] of at least [400, 240] pixels, got {list(size)}")
     if tube_radius is not None and not float(tube_radius) > 0:
         raise ValueError(f"render.tube_radius must be > 0 or null, got {tube_radius}")
 
 
-def render_views(model, q: torch.Tensor, outdir, *, field: str = "curvature", hide_stiff_in_end_view: bool = True,
-                 cmap: str = "viridis", stiff_opacity: float = 0.35, tube_radius: float | None = None,
-                 side_size=(1600, 500), end_size=(700, 700), prefix: str = "") -> dict[str, Path]:
-    """Render ``side.png`` (looking along -y at the x–z plane) and ``end.png``
-    (looking down the axis) of state ``q`` (2, F, n) into ``outdir``.
-
-    Interior filaments are tubes coloured by ``field`` (one of
-    :data:`FIELDS`); in the end view, where a tube shows only its near end,
-    each filament is coloured by its largest-magnitude value along its
-    length. Stiff filaments are
-    grey with ``stiff_opacity``, and left out of the end view when
-    ``hide_stiff_in_end_view``. Returns ``{"side_png": path, "end_png": path}``.
-    """
-    check_options(field=field, stiff_opacity=stiff_opacity, side_size=side_size, end_size=end_size,
-                  tube_radius=tube_radius)
-    offscreen_backend()
+def _tubes(points: np.ndarray, values: np.ndarray, which: np.ndarray, radius: float):
+    """Tubes along the polylines ``points[f]`` (F, N, 3) of the filaments in
+    ``which``, point data ``"value"``; None if there are none."""
     import pyvista as pv
 
-    outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
+    idx = np.nonzero(which)[0]
+    if len(idx) == 0:
+        return None
+    npts = points.shape[1]
+    poly = pv.PolyData(points[idx].reshape(-1, 3))
+    poly.lines = np.concatenate([np.concatenate([[npts], i * npts + np.arange(npts)])
+                                 for i in range(len(idx))]).astype(np.int64)
+    poly.point_data["value"] = values[idx].reshape(-1)
+    return poly.tube(radius=radius, n_sides=16, capping=True)
+
+
+def _sheath_outline(points: np.ndarray, lattice, radius: float, layers=None):
+    """Thin tubes round the sheath: at each node layer (all by default), the
+    closed polygon through the boundary filaments' nodes in angular order
+    (the cross-section of the sheath at that layer)."""
+    import pyvista as pv
+
+    from .energy.containment import boundary_cycle
+
+    ring = boundary_cycle(lattice).cpu().numpy()
+    layers = points[ring].transpose(1, 0, 2)[slice(None) if layers is None else list(layers)]  # (layers, B, 3)
+    B = len(ring)
+    pts = layers.reshape(-1, 3)
+    lines = np.concatenate([np.concatenate([[B + 1], k * B + np.arange(B), [k * B]]) for k in range(len(layers))])
+    poly = pv.PolyData(pts)
+    poly.lines = lines.astype(np.int64)
+    return poly.tube(radius=radius, n_sides=8)
+
+
+def _shoot(meshes, view: str, centre: np.ndarray, half_h: float, w: int, h: int) -> np.ndarray:
+    """One parallel-projection view (h, w, 3) of ``meshes`` [(mesh, kwargs)],
+    its centre at ``centre`` and ``half_h`` world units from centre to top."""
+    import pyvista as pv
+
+    d, up, _ = VIEWS[view]
+    d = np.asarray(d)
+    pl = pv.Plotter(off_screen=True, window_size=[w, h])
+    try:
+        pl.set_background("white")
+        for mesh, kw in meshes:
+            pl.add_mesh(mesh, **kw)
+        pl.enable_parallel_projection()
+        pl.enable_depth_peeling()
+        pl.enable_anti_aliasing("ssaa")
+        span = max(float(np.ptp(np.concatenate([np.asarray(m.points) for m, _ in meshes]) @ d)), 1.0)
+        cam = pl.camera
+        cam.focal_point = centre.tolist()
+        cam.position = (centre - d * (4 * span + 1.0)).tolist()
+        cam.up = list(up)
+        cam.parallel_scale = half_h
+        pl.reset_camera_clipping_range()
+        return np.asarray(pl.screenshot(return_img=True))[..., :3]
+    finally:
+        pl.close()
+
+
+def _ticks(vmin: float, vmax: float) -> list[float]:
+    """Round ticks inside [vmin, vmax] and both ends, so the bar states its range."""
+    from matplotlib.ticker import MaxNLocator
+
+    inside = [t for t in MaxNLocator(4).tick_values(vmin, vmax) if vmin < t < vmax
+              and min(t - vmin, vmax - t) > 0.08 * (vmax - vmin)]
+    return [vmin] + inside + [vmax]
+
+
+def render_figure(model, q: torch.Tensor, path, *, field: str = "curvature", name: str | None = None,
+                  label: str | None = None, title: str | None = None, cmap: str = "viridis",
+                  stiff_opacity: float = 0.3, hide_stiff_in_end_view: bool = False,
+                  tube_radius: float | None = None, size=(1800, 760), dpi: int = 100) -> Path:
+    """One PNG of state ``q`` (2, F, n): a side and an end view side by side.
+
+    * Side view: the bundle seen along +y (x to the right, z up), lit tubes.
+    * End view: looking down the axis from the far end (y right, z up): each
+      filament's path projected on the cross-section, so a filament that
+      moves sideways draws its track; where a track crosses itself, its
+      largest value of ``field`` is in front.
+    * Interior filaments are tubes coloured by ``field`` (one of
+      :data:`FIELDS`), with one colour range, over every interior node, for
+      both views and one colour bar naming the quantity. The stiff sheath is
+      a light grey translucent outline (``stiff_opacity``; left out of the
+      end view with ``hide_stiff_in_end_view``).
+    * Both views have the same scale, fitted to the bundle, and real axes in
+      the lattice's length units.
+    * The title is ``title``, or ``"<name> · <loads> · <label>"`` from the
+      model's loads (:func:`load_text`) and the given ``name``/``label``.
+
+    The figure is composed with matplotlib's object API (no pyplot, no
+    backend switch). Returns ``path``.
+    """
+    check_options(field=field, stiff_opacity=stiff_opacity, size=size, tube_radius=tube_radius)
+    offscreen_backend()
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
+    from matplotlib.figure import Figure
+
+    path = Path(path)
     with torch.no_grad():
         x = model.positions(model.check_state(q)).cpu().numpy().astype(np.float64)
     values = point_fields(model, q)[field]
     stiff = model.lattice.stiff.cpu().numpy().astype(bool)
-    radius = float(tube_radius) if tube_radius is not None else _default_tube_radius(model.lattice)
     inner = ~stiff if (~stiff).any() else np.ones_like(stiff)
-    # The end view looks down the axis, where a tube shows only its near end:
-    # there each filament carries its largest value along its length.
-    at = np.abs(values).argmax(1)
-    peak = np.repeat(values[np.arange(len(values)), at][:, None], values.shape[1], axis=1)
+    show_sheath = bool((~inner).any())
+    radius = float(tube_radius) if tube_radius is not None else _default_tube_radius(model.lattice)
+    vmin, vmax = float(values[inner].min()), float(values[inner].max())
+    if vmax <= vmin:
+        vmax = vmin + max(abs(vmin), 1.0) * 1e-9
+    look = dict(scalars="value", cmap=cmap, clim=(vmin, vmax), smooth_shading=True, show_scalar_bar=False,
+                ambient=0.2, diffuse=0.8, specular=0.35, specular_power=25)
+    sheath_look = dict(color="#a8a8a8", opacity=float(stiff_opacity), smooth_shading=True)
+    outline_look = dict(color="#c4c4c4", lighting=False)
 
-    def tubes(vals, which, capping, scale):
-        lines = _merged_lines(x, vals, field, which)
-        return lines.tube(radius=radius * scale, n_sides=12, capping=capping) if lines is not None else None
+    # The end view: parallel projection down the axis ignores depth, so depth
+    # is free to order what is in front: a node's depth is its value (largest
+    # nearest the camera), and the sheath lies behind everything.
+    d_end = np.asarray(VIEWS["end"][0])
+    flat = x - (x @ d_end)[..., None] * d_end
+    extent = max(float(np.ptp(x[..., 1:])), model.lattice.length, 1e-9)
+    rank = (values - vmin) / (vmax - vmin)
+    end_pts = flat - (rank * extent)[..., None] * d_end
+    end_pts[~inner] = flat[~inner] + extent * d_end
 
-    def shoot(path: Path, size, view: str, show_stiff: bool) -> Path:
-        w, h = int(size[0]), int(size[1])
-        vals = values if view == "side" else peak
-        vmin, vmax = float(vals[inner].min()), float(vals[inner].max())
-        if vmax <= vmin:
-            vmax = vmin + max(abs(vmin), 1.0) * 1e-9
-        pl = pv.Plotter(off_screen=True, window_size=[w, h])
-        try:
-            pl.set_background("white")
-            if view == "side":  # a wide picture: the colour bar on the right
-                bar = dict(vertical=True, position_x=0.88, position_y=0.1, width=0.05, height=0.8, title=field)
-                content = (0.84, 1.0)
-            else:  # a square one: the colour bar along the bottom
-                bar = dict(vertical=False, position_x=0.2, position_y=0.02, width=0.6, height=0.1,
-                           title=f"{field}, largest along the filament")
-                content = (1.0, 0.8)
-            bar.update(color="black", n_labels=3, fmt="%.3g", title_font_size=14, label_font_size=12)
-            meshes = []
-            # Thinner tubes down the axis, where every filament's whole path overlaps its neighbours'.
-            thin = 1.0 if view == "side" else 0.7
-            inner_tubes = tubes(vals, inner, True, thin)
-            if inner_tubes is not None:
-                pl.add_mesh(inner_tubes, scalars=field, cmap=cmap, clim=(vmin, vmax), smooth_shading=True,
-                            scalar_bar_args=bar)
-                meshes.append(inner_tubes)
-            stiff_tubes = tubes(vals, stiff, True, thin) if show_stiff and (~stiff).any() else None
-            if stiff_tubes is not None:
-                pl.add_mesh(stiff_tubes, color="grey", opacity=float(stiff_opacity), smooth_shading=True)
-                meshes.append(stiff_tubes)
-            pl.enable_parallel_projection()
-            if view == "side":
-                pl.view_xz()
-            else:
-                pl.view_yz()
-            _frame(pl, meshes, w, h, content)
-            with atomic_path(path) as tmp:
-                pl.screenshot(str(tmp))
-        finally:
-            pl.close()
-        return path
+    views = {}
+    for view, pts in (("side", x), ("end", end_pts)):
+        d, up, _ = VIEWS[view]
+        right = np.cross(d, up)
+        pieces = [(_tubes(pts, values, inner, radius), look)]
+        if show_sheath and view == "side":
+            pieces.append((_tubes(pts, values, ~inner, 0.7 * radius), sheath_look))
+            pieces.append((_sheath_outline(pts, model.lattice, 0.25 * radius, layers=(0, -1)), outline_look))
+        elif show_sheath and not hide_stiff_in_end_view:
+            pieces.append((_sheath_outline(pts, model.lattice, 0.25 * radius), outline_look))
+        shown = np.concatenate([np.asarray(m.points) for m, _ in pieces])
+        u, v = shown @ right, shown @ np.asarray(up)
+        pad = 0.03 * max(np.ptp(u), np.ptp(v)) + 2 * radius
+        views[view] = dict(pieces=pieces, right=right, up=np.asarray(up),
+                           u=(u.min() - pad, u.max() + pad), v=(v.min() - pad, v.max() + pad))
 
-    side = shoot(outdir / f"{prefix}side.png", side_size, "side", True)
-    end = shoot(outdir / f"{prefix}end.png", end_size, "end", not hide_stiff_in_end_view)
-    return {"side_png": side, "end_png": end}
+    # Layout in pixels: title, panel titles, panels, tick labels; colour bar on the right.
+    W, H = int(size[0]), int(size[1])
+    top, sub, bottom, left, gap, right_m = 0.10 * H, 34, 62, 70, 95, 170
+    Hp, Wp = H - top - sub - bottom, W - left - gap - right_m
+    hmax = max(np.ptp(vw["v"]) for vw in views.values())
+    widths = {k: float(np.ptp(vw["u"])) for k, vw in views.items()}
+    s = min(Hp / hmax, Wp / sum(widths.values()))  # pixels per length unit, both views
+    ph = int(round(s * hmax))
+    # The canvas shrinks to the content: no blank band on the side that does not bind.
+    W = int(round(left + s * sum(widths.values()) + gap + right_m))
+    H = int(round(top + sub + ph + bottom))
+    x0, y0 = left, bottom
+
+    fig = Figure(figsize=(W / dpi, H / dpi), dpi=dpi)
+    FigureCanvasAgg(fig)
+    panel_titles = {"side": f"side, turned {SIDE_AZIMUTH:g}° towards the far end", "end": "end, down the axis from the far end"}
+    for view in ("side", "end"):
+        vw = views[view]
+        pw = int(round(s * widths[view]))
+        uc, vc = 0.5 * sum(vw["u"]), 0.5 * sum(vw["v"])
+        centre = uc * vw["right"] + vc * vw["up"]
+        img = _shoot(vw["pieces"], view, centre, 0.5 * ph / s, pw, ph)
+        ax = fig.add_axes([x0 / W, y0 / H, pw / W, ph / H])
+        half_w, half_h = 0.5 * pw / s, 0.5 * ph / s
+        ax.imshow(img, extent=(uc - half_w, uc + half_w, vc - half_h, vc + half_h), interpolation="antialiased")
+        xl, yl = VIEWS[view][2]
+        ax.set_ylabel(yl, fontsize=12, labelpad=4, rotation=0)
+        if xl is None:  # oblique: the horizontal is no coordinate axis; z (vertical) gives the scale
+            ax.set_xticks([])
+        else:
+            ax.set_xlabel(xl, fontsize=12, labelpad=2)
+        ax.tick_params(labelsize=10, direction="out")
+        for sp in ax.spines.values():
+            sp.set_color("#777777")
+        ax.set_title(panel_titles[view], fontsize=12, pad=6)
+        x0 += pw + gap
+
+    cax = fig.add_axes([(W - right_m + 40) / W, y0 / H, 22 / W, ph / H])
+    bar = fig.colorbar(ScalarMappable(norm=Normalize(vmin, vmax), cmap=cmap), cax=cax)
+    bar.set_ticks(_ticks(vmin, vmax))
+    bar.ax.tick_params(labelsize=10)
+    bar.set_label(FIELD_TITLES[field], fontsize=12)
+    bar.outline.set_edgecolor("#777777")
+    if title is None:
+        title = " · ".join(p for p in (name, load_text(model), label) if p)
+    fig.text(0.5, 1 - 0.55 * top / H, title, ha="center", va="center", fontsize=16)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        fig.savefig(str(tmp), format="png", dpi=dpi, facecolor="white")
+    return path
 
 
-__all__ = ["FIELDS", "INSTALL_HINT", "OffscreenUnavailable", "bundle_multiblock", "check_options", "offscreen_backend",
-           "point_fields", "render_views", "write_vtm"]
+def render_views(model, q: torch.Tensor, outdir, *, prefix: str = "", **options) -> dict[str, Path]:
+    """:func:`render_figure` into ``outdir/<prefix>bundle.png``; returns ``{"png": path}``."""
+    return {"png": render_figure(model, q, Path(outdir) / f"{prefix}bundle.png", **options)}
+
+
+__all__ = ["FIELDS", "FIELD_TITLES", "INSTALL_HINT", "OffscreenUnavailable", "bundle_multiblock", "check_options",
+           "load_text", "offscreen_backend", "point_fields", "render_figure", "render_views", "write_vtm"]

@@ -144,13 +144,16 @@ def consistency(path, loads, fractions, *, level=None, critical=None, label="bre
     return _finish(plt, fig, ax, path, title)
 
 
-def animate_path(path, model_of_load, steps, *, size=(900, 320), fps=2) -> Path:
-    """A GIF of a load path: one off-screen PyVista side view a step.
+def animate_path(path, model_of_load, steps, *, size=(1200, 480), fps=2) -> Path:
+    """A GIF of a load path: one off-screen figure (side and end view,
+    :func:`torchbundle.render.render_figure`) a step, titled with the step's
+    direction, load and label.
 
     Args:
         path: the ``.gif`` file.
         model_of_load: ``load -> Model`` (the path's ``build``).
         steps: :class:`~torchbundle.continuation.Step` objects (single scenes).
+        size: the largest frame, [width, height] pixels.
     """
     import tempfile
 
@@ -161,29 +164,17 @@ def animate_path(path, model_of_load, steps, *, size=(900, 320), fps=2) -> Path:
     frames = []
     with tempfile.TemporaryDirectory() as tmp:
         for i, st in enumerate(steps):
-            d = Path(tmp) / f"{i:03d}"
             model = model_of_load(st.load)
-            paths = render.render_views(model, st.q, d, side_size=tuple(size), end_size=(size[1], size[1]))
-            img = imageio.imread(paths["side_png"])
-            frames.append(_caption(img, f"{st.direction}  load {st.load:.4g}  {st.label}"))
+            png = render.render_figure(model, st.q, Path(tmp) / f"{i:03d}.png", size=tuple(size),
+                                       title=f"{st.direction}  load {st.load:.4g}  {st.label}")
+            frames.append(np.asarray(imageio.imread(png))[..., :3])
+    # Each figure fits its bundle, so frames differ a little in size: pad them to one (white).
+    h = max(f.shape[0] for f in frames)
+    w = max(f.shape[1] for f in frames)
+    frames = [np.pad(f, ((0, h - f.shape[0]), (0, w - f.shape[1]), (0, 0)), constant_values=255) for f in frames]
     path = Path(path)
     imageio.mimsave(path, frames, duration=1.0 / fps, loop=0)
     return path
-
-
-def _caption(img: np.ndarray, text: str) -> np.ndarray:
-    """The frame with a caption strip above it (drawn with matplotlib)."""
-    plt = _plt()
-    h, w = img.shape[:2]
-    fig = plt.figure(figsize=(w / 100, (h + 40) / 100), dpi=100)
-    ax = fig.add_axes([0, 0, 1, h / (h + 40)])
-    ax.imshow(img)
-    ax.axis("off")
-    fig.text(0.01, 1 - 20 / (h + 40), text, fontsize=12, va="center")
-    fig.canvas.draw()
-    out = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
-    plt.close(fig)
-    return out
 
 
 __all__ = ["LABEL_COLOURS", "load_response", "eigenvalues_vs_load", "convergence", "phase_diagram", "consistency",
