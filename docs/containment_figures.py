@@ -23,7 +23,7 @@ import torch  # noqa: E402
 
 import torchbundle as tb  # noqa: E402
 from torchbundle.energy.containment import sheath_radius  # noqa: E402
-from torchbundle.render import render_views  # noqa: E402
+from torchbundle.render import render_figure  # noqa: E402
 
 torch.set_num_threads(1)
 DOCS = Path(__file__).resolve().parent
@@ -71,13 +71,12 @@ def main():
         if not containment:
             k = int((ex > 0).sum(0).argmax()) + 1  # the layer with most breakthrough, shown in both
         with tempfile.TemporaryDirectory() as tmp:
-            paths = render_views(m, res.q, tmp, hide_stiff_in_end_view=False, field="radial_displacement",
-                                 end_size=(600, 600))
-            end = plt.imread(paths["end_png"])
+            png = render_figure(m, res.q, Path(tmp) / "end.png", field="radial_displacement", views=("end",),
+                                size=(760, 600), title="end view (sheath: light outline at every node layer)")
+            end = plt.imread(png)
         fig, (a0, a1) = plt.subplots(1, 2, figsize=(12, 5.6))
         a0.imshow(end)
         a0.axis("off")
-        a0.set_title("end view (sheath grey)")
         cross_section(a1, m, res.q, probe, k)
         fig.suptitle(f"radial pinch N_p = 0.2, {'with' if containment else 'without'} Containment(10, margin=0.05)")
         fig.tight_layout()

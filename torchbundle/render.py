@@ -3,9 +3,10 @@
 * :func:`point_fields`: per-node fields (curvature, displacement, ...), (F, n+1).
 * :func:`bundle_multiblock` / :func:`write_vtm`: one polyline a filament with
   those fields as point data, saved as ``bundle.vtm`` (ParaView opens it).
-* :func:`render_views`: a side and an end view as PNG, filaments as tubes
-  coloured by a field (curvature by default), the stiff sheath grey and
-  translucent, optionally left out of the end view (thesis Figure 6.4).
+* :func:`render_figure` / :func:`render_views`: one PNG with a side and an
+  end view side by side, filaments as lit tubes coloured by a field
+  (curvature by default) with one colour bar, the stiff sheath as a light
+  outline, a title with the scene's name, loads and label, and axes.
 
 Rendering needs no display but an off-screen OpenGL: EGL (Debian:
 ``libegl1 libgl1-mesa-dri``) or OSMesa (``libosmesa6`` with
@@ -317,7 +318,8 @@ def _ticks(vmin: float, vmax: float) -> list[float]:
 def render_figure(model, q: torch.Tensor, path, *, field: str = "curvature", name: str | None = None,
                   label: str | None = None, title: str | None = None, cmap: str = "viridis",
                   stiff_opacity: float = 0.3, hide_stiff_in_end_view: bool = False,
-                  tube_radius: float | None = None, size=(1800, 760), dpi: int = 100) -> Path:
+                  tube_radius: float | None = None, size=(1800, 760), views=("side", "end"),
+                  dpi: int = 100) -> Path:
     """One PNG of state ``q`` (2, F, n): a side and an end view side by side.
 
     * Side view: the bundle seen along +y (x to the right, z up), lit tubes.
@@ -332,6 +334,7 @@ def render_figure(model, q: torch.Tensor, path, *, field: str = "curvature", nam
       end view with ``hide_stiff_in_end_view``).
     * Both views have the same scale, fitted to the bundle, and real axes in
       the lattice's length units.
+    * ``views`` picks the panels (both by default, in the order side, end).
     * The title is ``title``, or ``"<name> · <loads> · <label>"`` from the
       model's loads (:func:`load_text`) and the given ``name``/``label``.
 
@@ -339,6 +342,9 @@ def render_figure(model, q: torch.Tensor, path, *, field: str = "curvature", nam
     backend switch). Returns ``path``.
     """
     check_options(field=field, stiff_opacity=stiff_opacity, size=size, tube_radius=tube_radius)
+    views = tuple(views)
+    if not views or any(v not in VIEWS for v in views) or len(set(views)) < len(views):
+        raise ValueError(f"views must be one or both of {tuple(VIEWS)}, got {views!r}")
     offscreen_backend()
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.cm import ScalarMappable
@@ -371,8 +377,10 @@ def render_figure(model, q: torch.Tensor, path, *, field: str = "curvature", nam
     end_pts = flat - (rank * extent)[..., None] * d_end
     end_pts[~inner] = flat[~inner] + extent * d_end
 
-    views = {}
+    panels = {}
     for view, pts in (("side", x), ("end", end_pts)):
+        if view not in views:
+            continue
         d, up, _ = VIEWS[view]
         right = np.cross(d, up)
         pieces = [(_tubes(pts, values, inner, radius), look)]
@@ -384,15 +392,15 @@ def render_figure(model, q: torch.Tensor, path, *, field: str = "curvature", nam
         shown = np.concatenate([np.asarray(m.points) for m, _ in pieces])
         u, v = shown @ right, shown @ np.asarray(up)
         pad = 0.03 * max(np.ptp(u), np.ptp(v)) + 2 * radius
-        views[view] = dict(pieces=pieces, right=right, up=np.asarray(up),
+        panels[view] = dict(pieces=pieces, right=right, up=np.asarray(up),
                            u=(u.min() - pad, u.max() + pad), v=(v.min() - pad, v.max() + pad))
 
     # Layout in pixels: title, panel titles, panels, tick labels; colour bar on the right.
     W, H = int(size[0]), int(size[1])
     top, sub, bottom, left, gap, right_m = 0.10 * H, 34, 62, 70, 95, 170
     Hp, Wp = H - top - sub - bottom, W - left - gap - right_m
-    hmax = max(np.ptp(vw["v"]) for vw in views.values())
-    widths = {k: float(np.ptp(vw["u"])) for k, vw in views.items()}
+    hmax = max(np.ptp(vw["v"]) for vw in panels.values())
+    widths = {k: float(np.ptp(vw["u"])) for k, vw in panels.items()}
     s = min(Hp / hmax, Wp / sum(widths.values()))  # pixels per length unit, both views
     ph = int(round(s * hmax))
     # The canvas shrinks to the content: no blank band on the side that does not bind.
@@ -403,8 +411,8 @@ def render_figure(model, q: torch.Tensor, path, *, field: str = "curvature", nam
     fig = Figure(figsize=(W / dpi, H / dpi), dpi=dpi)
     FigureCanvasAgg(fig)
     panel_titles = {"side": f"side, turned {SIDE_AZIMUTH:g}° towards the far end", "end": "end, down the axis from the far end"}
-    for view in ("side", "end"):
-        vw = views[view]
+    for view in panels:
+        vw = panels[view]
         pw = int(round(s * widths[view]))
         uc, vc = 0.5 * sum(vw["u"]), 0.5 * sum(vw["v"])
         centre = uc * vw["right"] + vc * vw["up"]
