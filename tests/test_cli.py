@@ -1,4 +1,4 @@
-"""The Hydra command line (torchbundle/cli.py, config.py, collect.py, conf/)."""
+"""The Hydra command line (torchbundle/app/: cli.py, config.py, collect.py; torchbundle/conf/)."""
 import csv
 import json
 import logging
@@ -15,11 +15,11 @@ from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 
 import torchbundle as tb
-from torchbundle import cli, collect
-from torchbundle.config import SolverConfig
+from torchbundle.app import cli, collect
+from torchbundle.app.config import SolverConfig
 
 ROOT = Path(__file__).resolve().parent.parent
-CONF = ROOT / "conf"
+CONF = ROOT / "torchbundle" / "conf"
 # A tiny scene: solves in well under a second.
 TINY = ["lattice.l=2", "lattice.m=4", "lattice.n=6", "lattice.length=4", "loads.nx=0.01", "loads.np=0.0",
         "solver.gtol=1e-4", "solver.time_limit=null", "solver.max_iter=2000"]
@@ -251,7 +251,7 @@ def solving_job(cfg, outdir):
 
 
 def with_terms(cfg, terms):
-    # As an experiment config would set them (conf/terms/ is a config group, so a
+    # As an experiment config would set them (conf/term_catalogue/ is a config group, so a
     # command-line "terms=[...]" override is read as a group choice).
     OmegaConf.update(cfg, "terms", terms, merge=False)
     return cfg
@@ -294,15 +294,15 @@ def test_job_dispatch(tmp_path):
 
 # -- end to end -----------------------------------------------------------------
 def test_run_end_to_end_in_process(tmp_path, caplog):
-    cfg = make_cfg(*TINY, "render=on", "render.side_size=[400,160]", "render.end_size=[200,200]",
+    cfg = make_cfg(*TINY, "render=on", "render.size=[600,300]",
                    "solver.log_every=5", f"outdir={tmp_path}")
     with caplog.at_level(logging.INFO, logger="torchbundle"):
         s = cli.run(cfg)
-    for f in ("result.npz", "summary.json", "bundle.vtm", "side.png", "end.png"):
+    for f in ("result.npz", "summary.json", "bundle.vtm", "bundle.png"):
         assert (tmp_path / f).is_file(), f
     assert s["converged"] is True and s["grad_rms"] <= 1e-4 and s["iterations"] > 5
     assert s["loads"]["nx"] == 0.01 and s["lattice"]["l"] == 2 and s["num_filaments"] == 8
-    assert s["files"] == {"result": "result.npz", "vtm": "bundle.vtm", "side_png": "side.png", "end_png": "end.png"}
+    assert s["files"] == {"result": "result.npz", "vtm": "bundle.vtm", "png": "bundle.png"}
     res = tb.load_result(tmp_path / "result.npz")
     model = cli.build_model(OmegaConf.create(res.config_yaml))
     q = torch.as_tensor(res.q)
@@ -317,7 +317,7 @@ def test_run_end_to_end_in_process(tmp_path, caplog):
     assert len(progress) >= 2 and "grad_rms" in progress[0] and "energy" in progress[0]
     final = [m for m in msgs if m.startswith("done:")]
     assert len(final) == 1 and "converged True" in final[0] and "bending" in final[0]
-    assert str(tmp_path / "side.png") in final[0] and str(tmp_path / "result.npz") in final[0]
+    assert str(tmp_path / "bundle.png") in final[0] and str(tmp_path / "result.npz") in final[0]
 
 
 def test_resume_skips_complete_and_redoes_incomplete(tmp_path, caplog):
@@ -407,7 +407,7 @@ def test_multirun_sweep_collect_and_resume(tmp_path, launcher, monkeypatch, caps
 
 
 def test_scene_dirname():
-    from torchbundle.config import scene_dirname
+    from torchbundle.app.config import scene_dirname
 
     assert scene_dirname("loads.nx=0.4,lattice.n=6") == "loads.nx=0.4,lattice.n=6"
     assert scene_dirname("experiment=thesis/fig6_4") == "experiment=thesis_fig6_4"

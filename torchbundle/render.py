@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ._optional import figure, require
 from .geometry import half_angle_ratio
 from .io import atomic_path
 
@@ -134,7 +135,7 @@ def point_fields(model, q: torch.Tensor) -> dict[str, np.ndarray]:
 
 
 def _polyline(points: np.ndarray):
-    import pyvista as pv
+    pv = require("pyvista", "renders")
 
     poly = pv.PolyData(points)
     poly.lines = np.concatenate([[len(points)], np.arange(len(points))]).astype(np.int64)
@@ -145,7 +146,7 @@ def bundle_multiblock(model, q: torch.Tensor):
     """A ``pyvista.MultiBlock`` of one polyline a filament (block
     ``filament_<f>``), point data :func:`point_fields` plus the displacement
     vector, field data ``stiff`` and ``filament``."""
-    import pyvista as pv
+    pv = require("pyvista", "renders")
 
     with torch.no_grad():
         x = model.positions(model.check_state(q)).cpu().numpy().astype(np.float64)
@@ -175,7 +176,7 @@ def write_vtm(path, model, q: torch.Tensor) -> Path:
         raise ValueError(f"path must end in .vtm, got {path}")
     path.parent.mkdir(parents=True, exist_ok=True)
     mb = bundle_multiblock(model, q)
-    tmpdir = Path(tempfile.mkdtemp(prefix=f".{path.stem}.", dir=path.parent))
+    tmpdir = Path(tempfile.mkdtemp(prefix=f".{path.stem}.", suffix=".tmpdir", dir=path.parent))
     try:
         mb.save(tmpdir / path.name)
         pieces = tmpdir / path.stem
@@ -248,7 +249,7 @@ def check_options(field: str = "curvature", stiff_opacity: float = 0.3, size=(18
 def _tubes(points: np.ndarray, values: np.ndarray, which: np.ndarray, radius: float):
     """Tubes along the polylines ``points[f]`` (F, N, 3) of the filaments in
     ``which``, point data ``"value"``; None if there are none."""
-    import pyvista as pv
+    pv = require("pyvista", "renders")
 
     idx = np.nonzero(which)[0]
     if len(idx) == 0:
@@ -265,7 +266,7 @@ def _sheath_outline(points: np.ndarray, lattice, radius: float, layers=None):
     """Thin tubes round the sheath: at each node layer (all by default), the
     closed polygon through the boundary filaments' nodes in angular order
     (the cross-section of the sheath at that layer)."""
-    import pyvista as pv
+    pv = require("pyvista", "renders")
 
     from .energy.containment import boundary_cycle
 
@@ -282,7 +283,7 @@ def _sheath_outline(points: np.ndarray, lattice, radius: float, layers=None):
 def _shoot(meshes, view: str, centre: np.ndarray, half_h: float, w: int, h: int) -> np.ndarray:
     """One parallel-projection view (h, w, 3) of ``meshes`` [(mesh, kwargs)],
     its centre at ``centre`` and ``half_h`` world units from centre to top."""
-    import pyvista as pv
+    pv = require("pyvista", "renders")
 
     d, up, _ = VIEWS[view]
     d = np.asarray(d)
@@ -308,8 +309,7 @@ def _shoot(meshes, view: str, centre: np.ndarray, half_h: float, w: int, h: int)
 
 def _ticks(vmin: float, vmax: float) -> list[float]:
     """Round ticks inside [vmin, vmax] and both ends, so the bar states its range."""
-    from matplotlib.ticker import MaxNLocator
-
+    MaxNLocator = require("matplotlib.ticker", "figures").MaxNLocator
     inside = [t for t in MaxNLocator(4).tick_values(vmin, vmax) if vmin < t < vmax
               and min(t - vmin, vmax - t) > 0.08 * (vmax - vmin)]
     return [vmin] + inside + [vmax]
@@ -338,18 +338,17 @@ def render_figure(model, q: torch.Tensor, path, *, field: str = "curvature", nam
     * The title is ``title``, or ``"<name> · <loads> · <label>"`` from the
       model's loads (:func:`load_text`) and the given ``name``/``label``.
 
-    The figure is composed with matplotlib's object API (no pyplot, no
-    backend switch). Returns ``path``.
+    The figure is composed with matplotlib's object API on an Agg canvas
+    (no pyplot, no backend switch). Returns ``path``.
     """
     check_options(field=field, stiff_opacity=stiff_opacity, size=size, tube_radius=tube_radius)
     views = tuple(views)
     if not views or any(v not in VIEWS for v in views) or len(set(views)) < len(views):
         raise ValueError(f"views must be one or both of {tuple(VIEWS)}, got {views!r}")
     offscreen_backend()
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.cm import ScalarMappable
-    from matplotlib.colors import Normalize
-    from matplotlib.figure import Figure
+    require("pyvista", "renders")
+    ScalarMappable = require("matplotlib.cm", "figures").ScalarMappable
+    Normalize = require("matplotlib.colors", "figures").Normalize
 
     path = Path(path)
     with torch.no_grad():
@@ -408,8 +407,7 @@ def render_figure(model, q: torch.Tensor, path, *, field: str = "curvature", nam
     H = int(round(top + sub + ph + bottom))
     x0, y0 = left, bottom
 
-    fig = Figure(figsize=(W / dpi, H / dpi), dpi=dpi)
-    FigureCanvasAgg(fig)
+    fig = figure(figsize=(W / dpi, H / dpi), dpi=dpi)
     panel_titles = {"side": f"side, turned {SIDE_AZIMUTH:g}° towards the far end", "end": "end, down the axis from the far end"}
     for view in panels:
         vw = panels[view]

@@ -105,20 +105,22 @@ class SolverConfig:
 
 @dataclass
 class RenderConfig:
-    """Off-screen PyVista renders (side and end view). ``field``: the point
-    field the tubes are coloured by (``curvature``, ``displacement``,
-    ``radial_displacement``, ``x``). Stiff filaments are drawn grey and
-    translucent; ``hide_stiff_in_end_view`` leaves them out of the end view
-    (thesis Figure 6.4). ``tube_radius`` None: a fraction of the spacing."""
+    """The figure of a run, ``bundle.png`` (:func:`torchbundle.render.render_figure`):
+    side and end view side by side. ``field``: the point field the tubes are
+    coloured by (``curvature``, ``displacement``, ``radial_displacement``,
+    ``x``). The stiff sheath is a light translucent outline
+    (``stiff_opacity``); ``hide_stiff_in_end_view`` leaves it out of the end
+    view. ``tube_radius`` None: a tenth of the median neighbour spacing.
+    ``size``: the largest [width, height] in pixels (the figure shrinks to
+    the bundle's shape)."""
 
     enabled: bool = True
     field: str = "curvature"
-    hide_stiff_in_end_view: bool = True
+    hide_stiff_in_end_view: bool = False
     cmap: str = "viridis"
-    stiff_opacity: float = 0.35
+    stiff_opacity: float = 0.3
     tube_radius: Optional[float] = None
-    side_size: List[int] = dataclasses.field(default_factory=lambda: [1600, 500])
-    end_size: List[int] = dataclasses.field(default_factory=lambda: [700, 700])
+    size: List[int] = dataclasses.field(default_factory=lambda: [1800, 760])
 
 
 @dataclass
