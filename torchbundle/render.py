@@ -432,7 +432,9 @@ def render_figure(model, q: torch.Tensor, path, *, field: str = "curvature", nam
 
     cax = fig.add_axes([(W - right_m + 40) / W, y0 / H, 22 / W, ph / H])
     bar = fig.colorbar(ScalarMappable(norm=Normalize(vmin, vmax), cmap=cmap), cax=cax)
-    bar.set_ticks(_ticks(vmin, vmax))
+    ticks = _ticks(vmin, vmax)
+    bar.set_ticks(ticks)
+    bar.set_ticklabels([f"{t:.3g}" for t in ticks])
     bar.ax.tick_params(labelsize=10)
     bar.set_label(FIELD_TITLES[field], fontsize=12)
     bar.outline.set_edgecolor("#777777")
