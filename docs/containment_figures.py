@@ -1,7 +1,7 @@
 """Make docs/containment_before.png and docs/containment_after.png.
 
 The breakthrough scene of tests/test_containment.py (axisymmetric 3×8,
-n = 12, the literal reading of MODEL.md §6, radial pinch N_p = 0.2), solved
+n = 12, the literal reading of docs/model.md §7, radial pinch N_p = 0.2), solved
 from the same seed-0 start without and with ``Containment(10, margin=0.05)``.
 Each image: left, the end view down the axis with the stiff sheath drawn
 grey (torchbundle.render); right, the cross-section at the node layer with

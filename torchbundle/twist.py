@@ -1,4 +1,4 @@
-"""Torsion by displacement (beyond the thesis; MODEL.md §4 ``Pinned(c3, twist)``).
+"""Torsion by displacement (beyond the thesis; docs/model.md §4 ``Pinned(c3, twist)``).
 
 The far end's cross-section is turned through a prescribed angle ``τ`` (the
 pinned condition's ``twist``) and the bundle relaxes. The torque needed to

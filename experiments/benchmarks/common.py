@@ -26,7 +26,7 @@ ROOT = HERE.parents[1]
 # (git-ignored), so it never overwrites the committed full-run numbers.
 RESULTS = HERE / "results" / ("quick" if "--quick" in sys.argv[1:] else "")
 
-# The thesis-sized scene (MODEL.md §6, second probe), overridden by the
+# The thesis-sized scene (docs/model.md §7, second probe), overridden by the
 # calibrated defaults in torchbundle/conf/ where they are committed.
 DEFAULTS = dict(l=5, m=15, n=40, length=24.0, radius=1.0, b_int=1.0, b_ext=10.0, k=0.01, c1=1e-3, c2=1.0,
                 c3=1000.0, nx=0.4, np=0.1, nrot=0.0)

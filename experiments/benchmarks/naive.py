@@ -1,4 +1,4 @@
-"""The naive baseline: a straightforward eager implementation of MODEL.md.
+"""The naive baseline: a straightforward eager implementation of docs/model.md.
 
 One torch op per formula, node gathers by flat index tensors, no fusion, no
 shared intermediates: the way one writes the model first. It is the

@@ -7,7 +7,7 @@ of two kinds, and is compared with the other from the same kind: the first
 buckling mode (PyElastica: a velocity kick of that shape; torchbundle: a
 deflection of 1% of L in that shape), or random (PyElastica: random lateral
 velocities; torchbundle: ``model.initial_state(seed)``, angles uniform in
-±0.05). torchbundle is timed in its edge angles (MODEL.md) and in joint
+±0.05). torchbundle is timed in its edge angles (docs/model.md §1) and in joint
 coordinates (``tb.minimize(..., coordinates="joints")``).
 
 PyElastica is an optional benchmark dependency:

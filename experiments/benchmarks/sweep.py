@@ -8,7 +8,7 @@ scenes as one batch with the batched L-BFGS on a compiled model
 ``--method newton-krylov`` solves scene by scene with SciPy's trust-krylov
 and autograd Hessian-vector products instead: on the calibrated scene it is
 slower than L-BFGS (about 800 products for Nx = 0.1), but on the stiffer
-MODEL.md §6 probe (C3 = 1000, L = 24) L-BFGS stalls near a gradient RMS of
+docs/model.md §7 probe (C3 = 1000, L = 24) L-BFGS stalls near a gradient RMS of
 2e-2 after 4,000 iterations, where trust-krylov converges in 10-300 iterations.
 
     python experiments/benchmarks/sweep.py [--quick] [--workers 2] [--budget 570] [--method batched] [--eager]

@@ -1,7 +1,7 @@
 """Shape measures used by the calibration search (and by its README).
 
 Every measure takes node positions ``x`` of shape ``(S, F, n+1, 3)`` (a batch
-of scenes, MODEL.md §1) and the lattice, and returns one number per scene
+of scenes, docs/model.md §1) and the lattice, and returns one number per scene
 (``(S,)``) or per ring (``(S, l)``). They are defined here, not taken from
 ``torchbundle.analysis``, so that the search does not depend on code that was
 written in parallel with it.

@@ -1,4 +1,4 @@
-"""Calibration search for the default parameters (MODEL.md §6).
+"""Calibration search for the default parameters (docs/model.md §7).
 
 Sweeps material/lattice parameter sets against the thesis's scenario loads
 (Figures 6.1-6.12, 8.1-8.7) with the batched L-BFGS: one lattice (L, n, size)
@@ -36,7 +36,7 @@ import measures  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
-# The thesis's scenario loads (issue 3 / MODEL.md §6); they are not searched.
+# The thesis's scenario loads (issue 3 / docs/model.md §7); they are not searched.
 AXI_SCENARIOS = {
     "fig8_1_pinched": dict(nx=0.1, np=0.2),
     "fig8_3_torsional": dict(nx=0.4, np=0.1),

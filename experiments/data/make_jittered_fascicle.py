@@ -1,7 +1,7 @@
 """Generate torchbundle/conf/data/jittered_fascicle.csv: a synthetic cross-section.
 
 Not measured data: a stand-in for axon centres digitised from a histology
-image, for the triangulated lattice (MODEL.md §2, thesis 7.4). The points
+image, for the triangulated lattice (docs/model.md §2, thesis 7.4). The points
 are a hexagonal patch of 4 rings (61 filaments, spacing 0.25, so the
 outer radius is 1), each moved by a seeded uniform jitter of up to 0.2
 spacings in y and z. The jitter is small enough that the Delaunay

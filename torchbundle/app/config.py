@@ -27,7 +27,7 @@ DTYPES = ("float64", "float32")
 
 @dataclass
 class LatticeConfig:
-    """The cross-section (MODEL.md §2). ``l`` rows/rings by ``m`` columns/angles,
+    """The cross-section (docs/model.md §2). ``l`` rows/rings by ``m`` columns/angles,
     ``n`` edges of a filament, ``length`` L. ``width``/``height`` are read by the
     Cartesian lattice, ``radius`` by the axisymmetric one, ``points_file`` (a CSV
     of ``y, z`` rows, optionally a third 0/1 ``stiff`` column) by the triangulated one,
@@ -48,7 +48,7 @@ class LatticeConfig:
 
 @dataclass
 class LoadsConfig:
-    """Loads with the thesis's symbols (MODEL.md §3): axial ``nx`` (compressive),
+    """Loads with the thesis's symbols (docs/model.md §3): axial ``nx`` (compressive),
     pinch ``ny``, ``nz`` (Cartesian only), radial pinch ``np`` (axisymmetric and
     triangulated), rotation ``nrot``. A zero load is not assembled."""
 
@@ -61,7 +61,7 @@ class LoadsConfig:
 
 @dataclass
 class MaterialConfig:
-    """Stiffnesses and penalties (MODEL.md §3–4): bending ``b_int``/``b_ext``,
+    """Stiffnesses and penalties (docs/model.md §3–4): bending ``b_int``/``b_ext``,
     springs ``k`` (diagonals ``k_diag``, default ``k``), non-overlap ``c1``,
     ``c2`` (``signed`` tetrahedron volumes), end penalty ``c3``."""
 
@@ -77,7 +77,7 @@ class MaterialConfig:
 
 @dataclass
 class BCConfig:
-    """Far-end conditions (MODEL.md §4). ``kind``: clamped, pinned or
+    """Far-end conditions (docs/model.md §4). ``kind``: clamped, pinned or
     clamped_pinned. ``clamp``: ``penalty`` (the thesis's ``Clamped(c3)``) or
     ``joint`` (``ClampedJoint``, O(1/n²) Euler loads). ``twist``: the pinned
     end cross-section's prescribed rotation angle about +x (radians)."""
@@ -89,7 +89,7 @@ class BCConfig:
 
 @dataclass
 class SolverConfig:
-    """:func:`torchbundle.minimize` settings (MODEL.md §5), and how often the
+    """:func:`torchbundle.minimize` settings (docs/model.md §5), and how often the
     progress is logged (every ``log_every`` iterations or ``log_seconds``)."""
 
     method: str = "lbfgs"

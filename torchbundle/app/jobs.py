@@ -90,7 +90,7 @@ def euler_validation(cfg, outdir: Path) -> dict:
     fractions of ``π²B/L²``), ``rtol``.
 
     Exact answers: pinned ``π²B/L²``; ClampedJoint + pinned ``4π²B/L²``; the
-    thesis's Clamped + pinned ``4π²B/(L-r)²`` (MODEL.md §4), so ``4π²B/L²``
+    thesis's Clamped + pinned ``4π²B/(L-r)²`` (docs/model.md §4), so ``4π²B/L²``
     only as O(1/n).
     """
     from .. import stability

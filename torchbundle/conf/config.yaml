@@ -14,7 +14,7 @@ name: default
 seed: 0
 dtype: float64
 
-# Stiffnesses and penalties (MODEL.md §3-4, §6).
+# Stiffnesses and penalties (docs/model.md §3-4, §6).
 material:
   b_int: 0.01
   b_ext: 0.1
@@ -23,7 +23,7 @@ material:
   c2: 4.0
   c3: 100.0
 
-# Loads of the default scene (MODEL.md §3): a compressed, radially pinched bundle.
+# Loads of the default scene (docs/model.md §3): a compressed, radially pinched bundle.
 loads:
   nx: 0.4
   ny: 0.0

@@ -1,2 +1,2 @@
-# Both end edges clamped along +x (MODEL.md §4, the thesis's penalty clamp).
+# Both end edges clamped along +x (docs/model.md §4, the thesis's penalty clamp).
 kind: clamped

@@ -1,2 +1,2 @@
-# Clamped and pinned together (MODEL.md §4).
+# Clamped and pinned together (docs/model.md §4).
 kind: clamped_pinned

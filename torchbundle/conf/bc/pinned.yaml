@@ -1,2 +1,2 @@
-# The end node keeps its cross-section position (MODEL.md §4, thesis 5.35).
+# The end node keeps its cross-section position (docs/model.md §4, thesis 5.35).
 kind: pinned

@@ -1,4 +1,4 @@
-# l concentric rings of m filaments (MODEL.md §2); ring l is the stiff sheath.
+# l concentric rings of m filaments (docs/model.md §2); ring l is the stiff sheath.
 kind: axisymmetric
 l: 5
 m: 15

@@ -1,4 +1,4 @@
-# l rows (z) by m columns (y) of filaments (MODEL.md §2); the outer frame is stiff.
+# l rows (z) by m columns (y) of filaments (docs/model.md §2); the outer frame is stiff.
 kind: cartesian
 l: 5
 m: 5

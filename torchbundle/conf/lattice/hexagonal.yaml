@@ -1,5 +1,5 @@
 # A hexagonal patch: a centre filament and `rings` rings around it,
-# 1 + 3 rings (rings + 1) filaments at uniform density (MODEL.md §2,
+# 1 + 3 rings (rings + 1) filaments at uniform density (docs/model.md §2,
 # thesis 7.4); triangulated, the hull is the stiff sheath. 4 rings of
 # spacing 0.25 give 61 filaments inside a unit radius.
 kind: hexagonal

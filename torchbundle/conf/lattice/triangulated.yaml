@@ -1,5 +1,5 @@
 # Any cross-section: filaments at the (y, z) rows of a CSV file, Delaunay
-# triangulated (MODEL.md §2); the convex hull is stiff unless the file has a
+# triangulated (docs/model.md §2); the convex hull is stiff unless the file has a
 # third 0/1 "stiff" column. A relative path is taken from the working
 # directory, then from the repository root.
 kind: triangulated

@@ -1,4 +1,4 @@
-# torch.optim.LBFGS with strong Wolfe line search (MODEL.md §5).
+# torch.optim.LBFGS with strong Wolfe line search (docs/model.md §5).
 method: lbfgs
 gtol: 1.0e-5
 max_iter: 10000

@@ -1,4 +1,4 @@
-# SciPy L-BFGS-B through the torch bridge (MODEL.md §5).
+# SciPy L-BFGS-B through the torch bridge (docs/model.md §5).
 method: scipy
 gtol: 1.0e-5
 max_iter: 10000

@@ -1,3 +1,3 @@
-# Compressive end load N_x on every end node (MODEL.md §3, thesis 5.31).
+# Compressive end load N_x on every end node (docs/model.md §3, thesis 5.31).
 _target_: torchbundle.AxialLoad
 force: 0.4

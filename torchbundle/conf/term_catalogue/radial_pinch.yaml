@@ -1,3 +1,3 @@
-# Inward radial pinch N_p on the outer boundary (MODEL.md §3); axisymmetric and triangulated lattices.
+# Inward radial pinch N_p on the outer boundary (docs/model.md §3); axisymmetric and triangulated lattices.
 _target_: torchbundle.RadialPinchLoad
 force: 0.1

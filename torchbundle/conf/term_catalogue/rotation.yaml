@@ -1,3 +1,3 @@
-# Counter-clockwise tangential force N_rot on the boundary filaments (MODEL.md §3).
+# Counter-clockwise tangential force N_rot on the boundary filaments (docs/model.md §3).
 _target_: torchbundle.RotationLoad
 force: 0.01

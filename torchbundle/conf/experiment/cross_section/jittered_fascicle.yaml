@@ -1,5 +1,5 @@
 # @package _global_
-# A measured-style cross-section (thesis 7.4, MODEL.md §2 triangulated):
+# A measured-style cross-section (thesis 7.4, docs/model.md §2 triangulated):
 # 61 axon centres of a jittered hexagonal fascicle, generated (not measured)
 # by experiments/data/make_jittered_fascicle.py into torchbundle/conf/data/; Delaunay pairs and cells,
 # the convex hull as the stiff sheath. The default scene's loads (Nx = 0.4,

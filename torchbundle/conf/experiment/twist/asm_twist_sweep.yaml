@@ -1,5 +1,5 @@
 # @package _global_
-# Torsion by displacement (beyond the thesis; MODEL.md §4 Pinned twist):
+# Torsion by displacement (beyond the thesis; docs/model.md §4 Pinned twist):
 # the axisymmetric 5×15 bundle with the calibrated defaults (conf/config.yaml,
 # conf/lattice/axisymmetric.yaml), clamped and pinned, with no loads; the
 # pinned end cross-section is turned through each angle in turn
