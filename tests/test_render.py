@@ -160,6 +160,8 @@ def test_render_rejects_bad_options(bent, tmp_path):
         render.render_views(model, q, tmp_path, size=(100, 100))
     with pytest.raises(ValueError, match="render.tube_radius"):
         render.render_views(model, q, tmp_path, tube_radius=-1.0)
+    with pytest.raises(ValueError, match=r"views must be one or both of \('side', 'end'\), got \('top',\)"):
+        render.render_views(model, q, tmp_path, views=("top",))
     with pytest.raises(TypeError, match="side_size"):
         render.render_views(model, q, tmp_path, side_size=(10, 10))
     assert not list(tmp_path.iterdir())

@@ -14,7 +14,7 @@ mkdir -p outputs/thesis
 for name in "${names[@]}"; do
   echo "== $name"
   start=$SECONDS
-  if python -m torchbundle "experiment=thesis/$name" "hydra.run.dir=outputs/thesis/$name" solver.time_limit=180 \
+  if python -m torchbundle "experiment=thesis/$name" "hydra.run.dir=outputs/thesis/$name" solver.time_limit=180 resume=false \
       > "outputs/thesis/$name.log" 2>&1; then
     cp "outputs/thesis/$name/bundle.png" "docs/$name.png"
     echo "$((SECONDS - start)) s; $(tail -1 "outputs/thesis/$name.log" | cut -c1-300)"
