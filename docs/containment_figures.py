@@ -1,7 +1,7 @@
 """Make docs/containment_before.png and docs/containment_after.png.
 
 The breakthrough scene of tests/test_containment.py (axisymmetric 3×8,
-n = 12, the literal reading of MODEL.md §6, radial pinch N_p = 0.2), solved
+n = 12, the literal reading of docs/model.md §7, radial pinch N_p = 0.2), solved
 from the same seed-0 start without and with ``Containment(10, margin=0.05)``.
 Each image: left, the end view down the axis with the stiff sheath drawn
 grey (torchbundle.render); right, the cross-section at the node layer with
@@ -23,7 +23,7 @@ import torch  # noqa: E402
 
 import torchbundle as tb  # noqa: E402
 from torchbundle.energy.containment import sheath_radius  # noqa: E402
-from torchbundle.render import render_views  # noqa: E402
+from torchbundle.render import render_figure  # noqa: E402
 
 torch.set_num_threads(1)
 DOCS = Path(__file__).resolve().parent
@@ -71,13 +71,12 @@ def main():
         if not containment:
             k = int((ex > 0).sum(0).argmax()) + 1  # the layer with most breakthrough, shown in both
         with tempfile.TemporaryDirectory() as tmp:
-            paths = render_views(m, res.q, tmp, hide_stiff_in_end_view=False, field="radial_displacement",
-                                 end_size=(600, 600))
-            end = plt.imread(paths["end_png"])
+            png = render_figure(m, res.q, Path(tmp) / "end.png", field="radial_displacement", views=("end",),
+                                size=(760, 600), title="end view (sheath: light outline at every node layer)")
+            end = plt.imread(png)
         fig, (a0, a1) = plt.subplots(1, 2, figsize=(12, 5.6))
         a0.imshow(end)
         a0.axis("off")
-        a0.set_title("end view (sheath grey)")
         cross_section(a1, m, res.q, probe, k)
         fig.suptitle(f"radial pinch N_p = 0.2, {'with' if containment else 'without'} Containment(10, margin=0.05)")
         fig.tight_layout()

@@ -324,15 +324,15 @@ def test_job_dispatch(tmp_path):
 
 # -- end to end -----------------------------------------------------------------
 def test_run_end_to_end_in_process(tmp_path, caplog):
-    cfg = make_cfg(*TINY, "render=on", "render.side_size=[400,160]", "render.end_size=[200,200]",
+    cfg = make_cfg(*TINY, "render=on", "render.size=[600,300]",
                    "solver.log_every=5", f"outdir={tmp_path}")
     with caplog.at_level(logging.INFO, logger="torchbundle"):
         s = cli.run(cfg)
-    for f in ("result.npz", "summary.json", "bundle.vtm", "side.png", "end.png"):
+    for f in ("result.npz", "summary.json", "bundle.vtm", "bundle.png"):
         assert (tmp_path / f).is_file(), f
     assert s["converged"] is True and s["grad_rms"] <= 1e-4 and s["iterations"] > 5
     assert s["loads"]["nx"] == 0.01 and s["lattice"]["l"] == 2 and s["num_filaments"] == 8
-    assert s["files"] == {"result": "result.npz", "vtm": "bundle.vtm", "side_png": "side.png", "end_png": "end.png"}
+    assert s["files"] == {"result": "result.npz", "vtm": "bundle.vtm", "png": "bundle.png"}
     res = tb.load_result(tmp_path / "result.npz")
     model = cli.build_model(OmegaConf.create(res.config_yaml))
     q = torch.as_tensor(res.q)
@@ -347,7 +347,7 @@ def test_run_end_to_end_in_process(tmp_path, caplog):
     assert len(progress) >= 2 and "grad_rms" in progress[0] and "energy" in progress[0]
     final = [m for m in msgs if m.startswith("done:")]
     assert len(final) == 1 and "status converged" in final[0] and "bending" in final[0]
-    assert str(tmp_path / "side.png") in final[0] and str(tmp_path / "result.npz") in final[0]
+    assert str(tmp_path / "bundle.png") in final[0] and str(tmp_path / "result.npz") in final[0]
 
 
 def test_resume_skips_complete_and_redoes_incomplete(tmp_path, caplog):

@@ -1,4 +1,4 @@
-"""Measured cross-sections and uniform packing (thesis 7.4; MODEL.md §2):
+"""Measured cross-sections and uniform packing (thesis 7.4; docs/model.md §2):
 the triangulated and hexagonal lattices under every term, boundary
 condition, solver, render and analysis measure, unchanged."""
 import math
@@ -185,7 +185,7 @@ def test_analysis_measures_and_render(tmp_path):
         paths = render_views(model, res.q, tmp_path)
     except OffscreenUnavailable as exc:  # pragma: no cover - machines without EGL/OSMesa
         pytest.skip(str(exc))
-    assert paths["side_png"].stat().st_size > 1000 and paths["end_png"].stat().st_size > 1000
+    assert paths["png"].stat().st_size > 1000
 
 
 def test_cross_section_experiment_builds_from_its_config(tmp_path):

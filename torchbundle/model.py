@@ -49,7 +49,7 @@ class Model(nn.Module):
             computes only what it uses (their energy is then not reported).
         dtype: floating dtype of the reference data (float64 by default).
 
-    The state ``q`` has shape ``(..., 2, F, n)`` (MODEL.md §1); leading
+    The state ``q`` has shape ``(..., 2, F, n)`` (docs/model.md §1); leading
     dimensions are a batch of scenes, and coefficients given as tensors of
     shape ``(S,)`` give each scene its own value. Without per-scene
     coefficients any batch shape ``(...)`` works, each state a scene of its
@@ -247,7 +247,7 @@ class Model(nn.Module):
 
     # -- states -------------------------------------------------------------
     def initial_state(self, seed, amplitude: float = 0.05) -> torch.Tensor:
-        """Angles uniform in ``[-amplitude, amplitude]`` (MODEL.md §5);
+        """Angles uniform in ``[-amplitude, amplitude]`` (docs/model.md §5);
         ``amplitude`` a finite number >= 0 (numpy scalars too).
 
         ``seed`` is an int (shape (2, F, n)) or a sequence of ints, one scene
@@ -255,7 +255,7 @@ class Model(nn.Module):
         from an unseeded state.
         """
         if seed is None:
-            raise ValueError("seed is required: initial states are never unseeded (MODEL.md §5)")
+            raise ValueError("seed is required: initial states are never unseeded (docs/model.md §5)")
         amplitude = check_nonnegative("amplitude", amplitude)
         if isinstance(seed, (list, tuple)) or (isinstance(seed, (torch.Tensor, np.ndarray)) and seed.ndim == 1):
             if len(seed) == 0:

@@ -9,8 +9,8 @@ by Hydra's ``instantiate`` of the config's ``_target_`` nodes.
 
 Every run writes, in its output directory: ``result.npz`` (q, nodes,
 energies, config, version; :func:`torchbundle.load_result` reads it),
-``bundle.vtm`` (ParaView; with the render extra), ``side.png`` and
-``end.png`` (unless ``render=off``), and last ``summary.json``, whose
+``bundle.vtm`` (ParaView; with the render extra), ``bundle.png`` (the
+figure, unless ``render=off``), and last ``summary.json``, whose
 presence marks a complete run. Its ``status`` is ``converged``,
 ``not_converged`` or ``saddle``; a run that is not converged still exits 0
 (the run completed and its files are valid), ends its log with a WARNING,
@@ -449,8 +449,8 @@ def write_outputs(outdir, cfg, model: Model, result: Result, extra: dict | None 
     """Write a solve's files into ``outdir``; ``summary.json`` goes last.
 
     ``extra`` is merged into the summary record (e.g. ``label``, ``measures``).
-    Returns a dict of the paths written (``result``, ``vtm``, ``side_png``,
-    ``end_png``, ``summary``).
+    Returns a dict of the paths written (``result``, ``vtm``, ``png``,
+    ``summary``).
     """
     return _write_outputs(outdir, cfg, model, result, extra, chash)[0]
 
@@ -467,6 +467,9 @@ def _write_outputs(outdir, cfg, model, result, extra=None, chash=None) -> tuple[
     paths: dict[str, Path] = {}
     paths["result"] = save_solve(outdir / "result.npz", model, result, config_yaml(cfg))
     q = result.q
+    from ..analysis import classify  # the behaviour label and the measures behind it (the figure's title)
+
+    cls = classify(model, q)
     if q.ndim == 3:
         r = cfg.get("render")
         if _has_render():
@@ -475,13 +478,10 @@ def _write_outputs(outdir, cfg, model, result, extra=None, chash=None) -> tuple[
             log.warning("no bundle.vtm: PyVista is not installed (pip install 'torchbundle[render]')")
         if r is not None and r.enabled:
             paths.update(render.render_views(
-                model, q, outdir, field=str(_config.plain(r.field)), hide_stiff_in_end_view=r.hide_stiff_in_end_view, cmap=r.cmap,
-                stiff_opacity=r.stiff_opacity, tube_radius=r.tube_radius, side_size=tuple(r.side_size),
-                end_size=tuple(r.end_size)))
+                model, q, outdir, field=str(_config.plain(r.field)), hide_stiff_in_end_view=r.hide_stiff_in_end_view,
+                cmap=r.cmap, stiff_opacity=r.stiff_opacity, tube_radius=r.tube_radius, size=tuple(r.size),
+                name=cfg.get("name"), label=cls.label))
     summary = summary_record(cfg, model, result, chash)
-    from ..analysis import classify  # the behaviour label and the measures behind it
-
-    cls = classify(model, q)
     summary["label"] = cls.labels if cls.batched else cls.label
     summary["alternating"] = cls.alternating if cls.batched else cls.alternating[0]
     summary["measures"] = cls.measures if cls.batched else cls.measures[0]

@@ -126,7 +126,7 @@ LATTICE_SCHEMAS = {"cartesian": CartesianLatticeConfig, "axisymmetric": Axisymme
 
 @dataclass
 class LoadsConfig:
-    """Loads with the thesis's symbols (MODEL.md §3): axial ``nx`` (compressive),
+    """Loads with the thesis's symbols (docs/model.md §3): axial ``nx`` (compressive),
     pinch ``ny``, ``nz`` (Cartesian only), radial pinch ``np`` (axisymmetric and
     triangulated), rotation ``nrot``. A zero load is not assembled."""
 
@@ -139,7 +139,7 @@ class LoadsConfig:
 
 @dataclass
 class MaterialConfig:
-    """Stiffnesses and penalties (MODEL.md §3–4): bending ``b_int``/``b_ext``,
+    """Stiffnesses and penalties (docs/model.md §3–4): bending ``b_int``/``b_ext``,
     springs ``k`` (diagonals ``k_diag``, default ``k``), non-overlap ``c1``,
     ``c2`` (``signed`` tetrahedron volumes), end penalty ``c3``. The one
     source of these defaults is ``conf/config.yaml``; the term catalogue
@@ -157,7 +157,7 @@ class MaterialConfig:
 
 @dataclass
 class BCConfig:
-    """Far-end conditions (MODEL.md §4): ``conditions``, a mapping of
+    """Far-end conditions (docs/model.md §4): ``conditions``, a mapping of
     ``_target_`` nodes (boundary conditions) from the term catalogue; the
     ``bc`` option names the set (``clamped``, ``pinned``, ``clamped_pinned``,
     ``joint``, ``joint_pinned``; ``joint`` is ``ClampedJoint``, O(1/n²) Euler
@@ -172,7 +172,7 @@ class BCConfig:
 
 @dataclass
 class SolverConfig:
-    """:func:`torchbundle.minimize` settings (MODEL.md §5), and how often the
+    """:func:`torchbundle.minimize` settings (docs/model.md §5), and how often the
     progress is logged (every ``log_every`` iterations or ``log_seconds``).
     ``time_limit``: none by default (a run is never cut short by the clock
     unless asked). ``certify``/``escape``: the certificate and the saddle
@@ -193,20 +193,22 @@ class SolverConfig:
 
 @dataclass
 class RenderConfig:
-    """Off-screen PyVista renders (side and end view). ``field``: the point
-    field the tubes are coloured by (``curvature``, ``displacement``,
-    ``radial_displacement``, ``x``). Stiff filaments are drawn grey and
-    translucent; ``hide_stiff_in_end_view`` leaves them out of the end view
-    (thesis Figure 6.4). ``tube_radius`` None: a fraction of the spacing."""
+    """The figure of a run, ``bundle.png`` (:func:`torchbundle.render.render_figure`):
+    side and end view side by side. ``field``: the point field the tubes are
+    coloured by (``curvature``, ``displacement``, ``radial_displacement``,
+    ``x``). The stiff sheath is a light translucent outline
+    (``stiff_opacity``); ``hide_stiff_in_end_view`` leaves it out of the end
+    view. ``tube_radius`` None: a tenth of the median neighbour spacing.
+    ``size``: the largest [width, height] in pixels (the figure shrinks to
+    the bundle's shape)."""
 
     enabled: bool = True
     field: RenderField = RenderField.curvature
-    hide_stiff_in_end_view: bool = True
+    hide_stiff_in_end_view: bool = False
     cmap: str = "viridis"
-    stiff_opacity: float = 0.35
+    stiff_opacity: float = 0.3
     tube_radius: Optional[float] = None
-    side_size: List[int] = dataclasses.field(default_factory=lambda: [1600, 500])
-    end_size: List[int] = dataclasses.field(default_factory=lambda: [700, 700])
+    size: List[int] = dataclasses.field(default_factory=lambda: [1800, 760])
 
 
 @dataclass

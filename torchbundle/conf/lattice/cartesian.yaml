@@ -1,4 +1,4 @@
-# l rows (z) by m columns (y) of filaments (MODEL.md §2); the outer frame is stiff.
+# l rows (z) by m columns (y) of filaments (docs/model.md §2); the outer frame is stiff.
 # Built by hydra.utils.instantiate; the keys are typed by the schema lattice/cartesian_schema.
 defaults:
   - cartesian_schema

@@ -1,4 +1,4 @@
-# Off-screen PNG renders (side and end view) coloured by a point field.
+# The figure bundle.png: side and end view side by side, coloured by a point field.
 enabled: true
 field: curvature
-hide_stiff_in_end_view: true
+hide_stiff_in_end_view: false
