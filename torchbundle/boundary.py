@@ -1,11 +1,40 @@
-"""Boundary conditions at the far end (MODEL.md §4). Node 0 is always fixed
-by construction; these are penalties on the last node and the end edges."""
+"""Boundary conditions at the ends (MODEL.md §4). Node 0 is always fixed by
+construction (the base is pinned); these are penalties on the last node and
+on the end edges. Each takes ``end``: ``"base"`` (node 0 and edge 1),
+``"far"`` (node n and edge n) or ``"both"``.
+
+=================  ==========================================  ==============
+ends               terms                                        Euler load
+=================  ==========================================  ==============
+clamped–free       ``ClampedJoint(end="base")``                 π²B/(4L²)
+pinned–pinned      ``Pinned()``                                 π²B/L²
+clamped–pinned     ``ClampedJoint(end="base")``, ``Pinned()``   ≈ 2.046π²B/L²
+clamped–clamped    ``ClampedJoint()``, ``Pinned()``             4π²B/L²
+=================  ==========================================  ==============
+
+(tests/test_boundary.py measures each, O(1/n²) with the joint clamp;
+docs/model-physics.md §4.)
+"""
 from __future__ import annotations
 
 import torch
 
 from .energy.base import EnergyTerm, per_scene
 from .geometry import Geometry, half_angle_ratio
+
+
+ENDS = ("base", "far", "both")
+
+
+def check_end(end) -> str:
+    if not isinstance(end, str) or end not in ENDS:
+        raise ValueError(f"end must be one of {ENDS}, got {end!r}")
+    return end
+
+
+def end_edges(end: str) -> list[int]:
+    """Indices of the end edges that ``end`` acts on: [0], [-1] or [0, -1]."""
+    return {"base": [0], "far": [-1], "both": [0, -1]}[end]
 
 
 class BoundaryCondition(EnergyTerm):
@@ -15,17 +44,23 @@ class BoundaryCondition(EnergyTerm):
 class Pinned(BoundaryCondition):
     """``E = C3 Σ_f |P(x[f,n]) - R(twist) P(base[f])|²``: the end node keeps its
     cross-section position (turned through ``twist`` about the axis, counter-
-    clockwise about +x). ``P`` is the (y, z) part relative to the lattice axis."""
+    clockwise about +x). ``P`` is the (y, z) part relative to the lattice axis.
+
+    ``end``: ``"far"`` (default) or ``"both"`` penalise node ``n`` as above;
+    the base (node 0) is pinned by construction, so ``end="base"`` adds
+    nothing (its energy is zero and :meth:`is_zero` is True) and exists so that
+    a scene can name each end's condition."""
 
     name = "pinned"
 
-    def __init__(self, c3=1e3, twist=0.0):
+    def __init__(self, c3=1e3, twist=0.0, end: str = "far"):
         super().__init__()
         self.coefficient("c3", c3, nonnegative=True, label="c3")
         self.coefficient("twist", twist, nonnegative=False, label="twist")
+        self.end = check_end(end)
 
     def is_zero(self) -> bool:
-        return bool((self.c3 == 0).all())
+        return self.end == "base" or bool((self.c3 == 0).all())
 
     def target(self, lattice) -> torch.Tensor:
         """``R(twist) P(base)``, shape (..., F, 2)."""
@@ -34,6 +69,8 @@ class Pinned(BoundaryCondition):
         return torch.stack((c * p[:, 0] - s * p[:, 1], s * p[:, 0] + c * p[:, 1]), dim=-1)
 
     def energy(self, geom: Geometry) -> torch.Tensor:
+        if self.end == "base":
+            return geom.q.new_zeros(geom.batch_shape)
         lat = geom.lattice
         end = geom.xc[..., 1:, :, -1] - lat.axis[:, None]  # (..., 2, F)
         return self.c3 * ((end - self.target(lat).transpose(-1, -2)) ** 2).sum((-1, -2))
@@ -43,19 +80,22 @@ class Clamped(BoundaryCondition):
     """The thesis's clamp: ``E = C3 Σ_f (θ[f,1]² + φ[f,1]² + θ[f,n]² + φ[f,n]²)``.
 
     It makes the first and last edges rigid along +x, so the clamped length is
-    ``L - r`` and the Euler load tends to ``4π²B/(L-r)²`` (MODEL.md §4)."""
+    ``L - r`` and the Euler load tends to ``4π²B/(L-r)²`` (MODEL.md §4).
+    ``end``: ``"both"`` (default, as above), ``"base"`` (edge 1 only) or
+    ``"far"`` (edge n only)."""
 
     name = "clamped"
 
-    def __init__(self, c3=1e3):
+    def __init__(self, c3=1e3, end: str = "both"):
         super().__init__()
         self.coefficient("c3", c3, nonnegative=True, label="c3")
+        self.end = check_end(end)
 
     def is_zero(self) -> bool:
         return bool((self.c3 == 0).all())
 
     def energy(self, geom: Geometry) -> torch.Tensor:
-        ends = geom.q[..., :, :, [0, -1]]
+        ends = geom.q[..., :, :, end_edges(self.end)]
         return self.c3 * (ends ** 2).sum((-1, -2, -3))
 
 
@@ -63,13 +103,16 @@ class ClampedJoint(BoundaryCondition):
     """A fixed tangent ``ê_x`` beyond each end, bent over half a segment:
     ``E = Σ_f (4 B_f / r)(ρ(ê_x, t[f,1]) + ρ(t[f,n], ê_x))``,
     ``ρ(a, b) = |a-b|²/|a+b|²``. ``B_f`` comes from the model's
-    :class:`~torchbundle.Bending`; Euler loads converge as O(1/n²)."""
+    :class:`~torchbundle.Bending`; Euler loads converge as O(1/n²).
+    ``end``: ``"both"`` (default, as above), ``"base"`` (the ``t[f,1]`` joint
+    only) or ``"far"`` (the ``t[f,n]`` joint only)."""
 
     name = "clamped_joint"
 
-    def __init__(self):
+    def __init__(self, end: str = "both"):
         super().__init__()
         self.bending = None  # set by Model.__init__
+        self.end = check_end(end)
 
     def attach(self, bending) -> None:
         # Held outside the module tree: the Bending term is already a child of the model.
@@ -79,7 +122,8 @@ class ClampedJoint(BoundaryCondition):
         if self.bending is None:
             raise ValueError("ClampedJoint needs a Bending term in the same Model")
         th, ph = geom.theta, geom.phi
-        ends_th, ends_ph = th[..., [0, -1]], ph[..., [0, -1]]
+        idx = end_edges(self.end)
+        ends_th, ends_ph = th[..., idx], ph[..., idx]
         zero = torch.zeros_like(ends_th)
         rho = half_angle_ratio(zero, zero, ends_th, ends_ph).sum(-1)  # (..., F)
         b = self.bending.stiffness(geom.lattice)

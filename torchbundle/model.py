@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from .boundary import BoundaryCondition, ClampedJoint
-from .energy.base import EnergyTerm
+from .energy.base import EnergyTerm, check_scaling
 from .energy.bending import Bending
 from .geometry import Geometry
 from .lattice import Lattice
@@ -24,6 +24,14 @@ class Model(nn.Module):
         skip_zero: leave out terms whose coefficients are all zero, so a scene
             computes only what it uses (their energy is then not reported).
         dtype: floating dtype of the reference data (float64 by default).
+        scaling: ``"per_length"`` (default): the springs, non-overlap,
+            containment, pinch, radial pinch and rotation coefficients are per
+            unit length of filament and the springs are the continuum coupling
+            (stretch and shear of each neighbour link), so refining ``n`` only
+            refines the resolution. ``"thesis"``: the thesis's per-node sums and
+            its straight and diagonal springs, for reproducing it. Set here on
+            every term, the one place it is chosen; the conversion between the
+            two is docs/model-physics.md §1.
 
     The state ``q`` has shape ``(..., 2, F, n)`` (MODEL.md §1); leading
     dimensions are a batch of scenes, and coefficients given as tensors of
@@ -31,7 +39,7 @@ class Model(nn.Module):
     """
 
     def __init__(self, lattice: Lattice, terms: Sequence[EnergyTerm] = (), boundary=None, *,
-                 skip_zero: bool = False, dtype: torch.dtype = torch.float64):
+                 skip_zero: bool = False, dtype: torch.dtype = torch.float64, scaling: str = "per_length"):
         super().__init__()
         if not isinstance(lattice, Lattice):
             raise TypeError(f"lattice must be a torchbundle Lattice, got {type(lattice).__name__}")
@@ -65,8 +73,10 @@ class Model(nn.Module):
             needs_bending = any(isinstance(t, ClampedJoint) for t in everything)
             everything = [t for t in everything
                           if not t.is_zero() or (needs_bending and isinstance(t, Bending))]
+        self.scaling = check_scaling(scaling)
         self.lattice = lattice.to(dtype)
         for t in everything:
+            t.set_scaling(self.scaling)
             t.to(dtype)
             t.bind(self.lattice)
         self.terms = nn.ModuleList(everything)

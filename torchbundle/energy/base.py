@@ -120,6 +120,12 @@ class EnergyTerm(nn.Module):
 
     name: str = "term"
     supports: Iterable[str] | None = None
+    #: how per-node sums become energies: ``"per_length"`` (coefficients per
+    #: unit length of filament, the default) or ``"thesis"`` (the thesis's
+    #: per-node sums). :class:`~torchbundle.Model` sets it on every term
+    #: before :meth:`bind` (``Model(..., scaling=...)``, the one place it is
+    #: chosen); docs/model-physics.md §1.
+    scaling: str = "per_length"
 
     def __init__(self):
         super().__init__()
@@ -147,6 +153,11 @@ class EnergyTerm(nn.Module):
     @property
     def coefficient_names(self) -> list[str]:
         return list(self._coefficients)
+
+    def set_scaling(self, scaling: str) -> None:
+        """Set :attr:`scaling` (``"per_length"`` or ``"thesis"``); called by
+        :class:`~torchbundle.Model` before :meth:`bind`."""
+        self.scaling = check_scaling(scaling)
 
     def check_lattice(self, lattice: Lattice) -> None:
         if self.supports is not None and lattice.kind not in tuple(self.supports):
@@ -176,6 +187,39 @@ class EnergyTerm(nn.Module):
             v = getattr(self, a)
             parts.append(f"{a}={v.item():g}" if v.ndim == 0 else f"{a}=<{tuple(v.shape)}>")
         return ", ".join(parts)
+
+
+SCALINGS = ("per_length", "thesis")
+
+
+def check_scaling(scaling) -> str:
+    if not isinstance(scaling, str) or scaling not in SCALINGS:
+        raise ValueError(f"scaling must be one of {SCALINGS}, got {scaling!r}")
+    return scaling
+
+
+def node_weights(lattice: Lattice, scaling: str) -> torch.Tensor:
+    """Weights (n,) of nodes ``k = 1..n`` in a sum over a filament's nodes.
+
+    ``"per_length"``: the trapezoid rule's ``r, ..., r, r/2`` (node 0 is
+    fixed, the far-end node ``n`` carries half an edge), so ``Σ_k w_k f_k ->
+    ∫_0^L f ds`` with an O(1/n²) error for a smooth ``f`` with ``f(0) = 0``,
+    and a coefficient is per unit length. ``"thesis"``: all ones, the
+    thesis's per-node sum (docs/model-physics.md §1).
+    """
+    n, r = lattice.n, lattice.r
+    w = torch.ones(n, dtype=torch.float64, device=lattice.base.device)
+    if check_scaling(scaling) == "per_length":
+        w = w * r
+        w[-1] = 0.5 * r
+    return w
+
+
+def slice_weight(lattice: Lattice, scaling: str) -> float:
+    """Weight of one slice (between node layers ``k-1`` and ``k``) in a sum over
+    slices: the edge length ``r`` for ``"per_length"`` (the midpoint rule), 1
+    for ``"thesis"``."""
+    return lattice.r if check_scaling(scaling) == "per_length" else 1.0
 
 
 def per_scene(c: torch.Tensor, extra: int) -> torch.Tensor:

@@ -8,12 +8,16 @@ from __future__ import annotations
 import torch
 
 from ..geometry import Geometry, safe_norm
-from .base import EnergyTerm, per_scene
+from .base import EnergyTerm, node_weights, per_scene
 
 
 class AxialLoad(EnergyTerm):
-    """Compressive end load (the thesis's "lateral force"):
-    ``E = N_x Σ_f x[f,n]·ê_x``, a force ``-N_x ê_x`` on every end node."""
+    """Compressive end load (the thesis's "lateral force"): a force ``-N_x ê_x``
+    on every end node, ``E = N_x Σ_f (x[f,n] - x_0[f,n])·ê_x = -N_x Σ_f δ_f``
+    with ``x_0[f,n]·ê_x = L`` the reference end and ``δ_f ≥ 0`` the end
+    shortening: zero at ``q = 0``. (The thesis writes ``N_x Σ x[f,n]``, which
+    differs by the constant ``N_x F L``.) Not scaled: a force per end node
+    under either ``scaling``."""
 
     name = "axial"
 
@@ -25,12 +29,16 @@ class AxialLoad(EnergyTerm):
         return bool((self.force == 0).all())
 
     def energy(self, geom: Geometry) -> torch.Tensor:
-        return self.force * geom.xc[..., 0, :, -1].sum(-1)
+        lat = geom.lattice
+        return self.force * (geom.xc[..., 0, :, -1] - lat.length).sum(-1)
 
 
 class PinchLoad(EnergyTerm):
     """Inward pinch on the faces of a Cartesian bundle, nodes ``k = 1..n``:
-    ``E = N_y (Σ_right u_y - Σ_left u_y) + N_z (Σ_top u_z - Σ_bottom u_z)``."""
+    ``E = N_y (Σ_right w_k u_y - Σ_left w_k u_y) + N_z (Σ_top w_k u_z - Σ_bottom w_k u_z)``,
+    ``u = x - base`` (zero at ``q = 0``), ``w_k`` the node weights of the
+    model's ``scaling`` (module docstring): ``N_y``, ``N_z`` are forces per
+    unit length (default) or per node (``"thesis"``)."""
 
     name = "pinch"
     supports = ("cartesian",)
@@ -43,9 +51,13 @@ class PinchLoad(EnergyTerm):
     def is_zero(self) -> bool:
         return bool((self.force_y == 0).all() and (self.force_z == 0).all())
 
+    def bind(self, lattice) -> None:
+        super().bind(lattice)
+        self.register_buffer("weights", node_weights(lattice, self.scaling))
+
     def energy(self, geom: Geometry) -> torch.Tensor:
         lat = geom.lattice
-        u = (geom.xc[..., 1:, :, :] - lat.base[:, 1:].t()[..., None]).sum(-1)  # Σ_k u, (..., 2, F): y and z
+        u = ((geom.xc[..., 1:, :, :] - lat.base[:, 1:].t()[..., None]) * self.weights).sum(-1)  # Σ_k w u, (..., 2, F)
         sy = (u[..., 0, :] * lat.face_y).sum(-1)
         sz = (u[..., 1, :] * lat.face_z).sum(-1)
         return self.force_y * sy + self.force_z * sz
@@ -59,7 +71,9 @@ def radial_distance(x: torch.Tensor, axis: torch.Tensor) -> torch.Tensor:
 
 class RadialPinchLoad(EnergyTerm):
     """Inward radial pinch on the outer boundary, nodes ``k = 1..n``:
-    ``E = N_p Σ_{f∈boundary} Σ_k (ρ[f,k] - ρ[f,0])``."""
+    ``E = N_p Σ_{f∈boundary} Σ_k w_k (ρ[f,k] - ρ[f,0])`` (zero at ``q = 0``),
+    ``w_k`` the node weights of the model's ``scaling``: ``N_p`` is a force
+    per unit length (default) or per node (``"thesis"``)."""
 
     name = "radial_pinch"
     supports = ("axisymmetric", "triangulated")
@@ -75,16 +89,20 @@ class RadialPinchLoad(EnergyTerm):
         super().bind(lattice)
         self.register_buffer("index", torch.nonzero(lattice.boundary).flatten())
         self.register_buffer("rho0", radial_distance(lattice.base[self.index], lattice.axis))  # (B,)
+        self.register_buffer("weights", node_weights(lattice, self.scaling))
 
     def energy(self, geom: Geometry) -> torch.Tensor:
         yz = geom.xc[..., 1:, :, :].index_select(geom.xc.ndim - 2, self.index) - geom.lattice.axis[:, None, None]
         rho = safe_norm(yz, dim=-3)  # (..., B, n), nodes k = 1..n
-        return self.force * (rho - self.rho0[:, None]).sum((-1, -2))
+        return self.force * ((rho - self.rho0[:, None]) * self.weights).sum((-1, -2))
 
 
 class RotationLoad(EnergyTerm):
     """Counter-clockwise tangential force about +x on boundary filaments:
-    ``E = -N_rot Σ_f Σ_{k=1..n} ê_f·(x[f,k] - base[f])`` (``ê_f`` from the lattice)."""
+    ``E = -N_rot Σ_f Σ_{k=1..n} w_k ê_f·(x[f,k] - base[f])`` (``ê_f`` from the
+    lattice, ``⊥ ê_x``, so zero at ``q = 0``), ``w_k`` the node weights of the
+    model's ``scaling``: ``N_rot`` is a force per unit length (default) or
+    per node (``"thesis"``)."""
 
     name = "rotation"
 
@@ -95,9 +113,13 @@ class RotationLoad(EnergyTerm):
     def is_zero(self) -> bool:
         return bool((self.force == 0).all())
 
+    def bind(self, lattice) -> None:
+        super().bind(lattice)
+        self.register_buffer("weights", node_weights(lattice, self.scaling))
+
     def energy(self, geom: Geometry) -> torch.Tensor:
         lat = geom.lattice
-        u = (geom.xc - lat.base.t()[..., None]).sum(-1)  # Σ_k (x[f,k] - base[f]), (..., 3, F)
+        u = ((geom.xc - lat.base.t()[..., None]) * self.weights).sum(-1)  # Σ_k w_k (x[f,k] - base[f]), (..., 3, F)
         return -self.force * (u * lat.tangent.t()).sum((-1, -2))
 
 

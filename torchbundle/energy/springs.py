@@ -1,4 +1,16 @@
-"""Straight and diagonal springs between neighbouring filaments (MODEL.md §3, thesis 5.2)."""
+"""The coupling between neighbouring filaments (MODEL.md §3, thesis 5.2).
+
+Two forms, chosen by the model's ``scaling`` (docs/model-physics.md §2):
+
+* ``"per_length"`` (default), the continuum coupling: each lattice pair
+  ``(a, b)`` is a link with a stretch and a shear stiffness per unit length of
+  filament, evaluated at the edge midpoints and summed with the midpoint
+  rule, so its energy converges (O(1/n²)) as ``n`` grows at fixed ``k``,
+  ``k_diag``;
+* ``"thesis"``: the thesis's straight springs at every node layer and
+  diagonal springs ``|x[b,k±1] - x[a,k]|``, whose shear stiffness depends on
+  ``r/d`` and so on ``n``.
+"""
 from __future__ import annotations
 
 import torch
@@ -51,10 +63,29 @@ def _length(v: torch.Tensor, dim: int) -> torch.Tensor:
 
 
 class Springs(EnergyTerm):
-    """``Σ g(d, d0)``, ``g = (K/2)((d - d0)/d0)²``, over straight springs
-    ``|x[b,k] - x[a,k]|`` and diagonal springs ``|x[b,k±1] - x[a,k]|``
-    (stiffness ``k_diag``, default ``k``) for every lattice pair ``(a, b)``.
-    ``d0`` is the same distance in the reference state."""
+    """The coupling of every lattice pair ``(a, b)``; stiffnesses ``k`` and
+    ``k_diag`` (default ``k``).
+
+    ``scaling="per_length"`` (the model's default): with ``m_k = x[k-1] +
+    (r/2) t_k`` the midpoint of edge ``k``, ``Δ_k = m[b,k] - m[a,k]``,
+    ``τ_k = (t[a,k] + t[b,k]) / |t[a,k] + t[b,k]|`` the pair's mean tangent and
+    ``d0 = |base[b] - base[a]|``,
+
+        ``δ_k = Δ_k·τ_k`` (the axial slide of b relative to a),
+        ``ε_k = |Δ_k - δ_k τ_k| / d0 - 1`` (transverse stretch of the link),
+        ``γ_k = δ_k / d0`` (its shear),
+        ``E = Σ_pairs Σ_{k=1..n} r [(k/2) ε_k² + (k_diag/2) γ_k²]``:
+
+    ``k`` is the link's stretch stiffness and ``k_diag`` its shear stiffness,
+    both per unit length of filament; ``E -> Σ_pairs ∫ ((k/2) ε² + (k_diag/2)
+    γ²) ds`` as ``n -> ∞``.
+
+    ``scaling="thesis"``: ``Σ g(d, d0)``, ``g = (K/2)((d - d0)/d0)²``, over
+    straight springs ``|x[b,k] - x[a,k]|`` (``K = k``) and diagonal springs
+    ``|x[b,k±1] - x[a,k]|`` (``K = k_diag``), ``d0`` the same distance in the
+    reference state. Their small-strain equivalent in the per-length form
+    is :func:`thesis_equivalent` (docs/model-physics.md §2).
+    """
 
     name = "springs"
 
@@ -68,15 +99,41 @@ class Springs(EnergyTerm):
 
     def bind(self, lattice) -> None:
         super().bind(lattice)
+        self.register_buffer("pairs_ab", lattice.pairs.t().contiguous())  # (2, P): ends a and b
+        if self.scaling == "per_length":
+            base = lattice.base
+            self.register_buffer("d0_link", _length(base[lattice.pairs[:, 1]] - base[lattice.pairs[:, 0]], -1))
+            self.register_buffer("edge", torch.tensor(lattice.r, dtype=torch.float64))
+            return
         straight, diagonal = spring_layout(lattice.pairs, lattice.n)
         x0 = lattice.reference_positions().reshape(-1, 3)
-        self.register_buffer("pairs_ab", lattice.pairs.t().contiguous())  # (2, P): ends a and b
         self.register_buffer("straight", straight)
         self.register_buffer("diagonal", diagonal)
         self.register_buffer("d0_straight", _length(x0[straight[:, 1]] - x0[straight[:, 0]], -1))
         self.register_buffer("d0_diagonal", _length(x0[diagonal[:, 1]] - x0[diagonal[:, 0]], -1))
 
+    def link_strains(self, geom: Geometry) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(ε, γ)`` of the per-length form, each (..., P, n): the transverse
+        stretch and the shear of every pair's link at every edge midpoint."""
+        if self.scaling != "per_length":
+            raise ValueError("Springs.link_strains is the per_length coupling; this model has scaling='thesis'")
+        P = self.pairs_ab.shape[1]
+        mid = geom.xc - (0.5 * self.edge) * geom.tc  # edge midpoints, (..., 3, F, n)
+        ma, mb = _ends(mid, self.pairs_ab, P)
+        ta, tb = _ends(geom.tc, self.pairs_ab, P)
+        delta = mb - ma
+        tsum = ta + tb
+        slide = (delta * tsum).sum(-3) / _length(tsum, -3)          # δ = Δ·τ
+        perp_sq = torch.clamp_min((delta * delta).sum(-3) - slide * slide, 0.0)
+        d0 = self.d0_link[:, None]
+        eps = torch.sqrt(perp_sq + torch.finfo(perp_sq.dtype).tiny) / d0 - 1
+        return eps, slide / d0
+
     def energy(self, geom: Geometry) -> torch.Tensor:
+        if self.scaling == "per_length":
+            eps, gamma = self.link_strains(geom)
+            return (0.5 * self.edge) * (self.k * (eps * eps).sum((-1, -2))
+                                        + self.k_diag * (gamma * gamma).sum((-1, -2)))
         # Whole filaments are gathered (rows of n, per component) for both ends
         # of every pair, from nodes k-1 and k of each slice; the three spring
         # families are differences of these. Same formula as spring_strain_sq
@@ -92,3 +149,21 @@ class Springs(EnergyTerm):
         e_up = _strain_sq(b1 - a0, d0d[0])     # |x[b,k+1] - x[a,k]|
         e_down = _strain_sq(b0 - a1, d0d[1])   # |x[b,k-1] - x[a,k]|
         return 0.5 * (self.k * e_s + self.k_diag * (e_up + e_down))
+
+
+def thesis_equivalent(k, k_diag, d0: float, r: float) -> tuple[float, float]:
+    """Per-length ``(k, k_diag)`` of the continuum coupling with the same
+    small-strain energy as the thesis's springs ``(K, K_diag)`` (per node) on
+    a pair at spacing ``d0`` and edge length ``r`` (docs/model-physics.md §2):
+
+        ``k_len = (K + 2 K_diag d0⁴/(d0² + r²)²) / r``,
+        ``k_diag_len = 2 K_diag r d0² / (d0² + r²)²``.
+
+    The thesis's shear stiffness is ``∝ r²/(d0² + r²)²``: it depends on ``n``
+    (and on each pair's ``d0``), which is why that form has no continuum limit.
+    """
+    k, k_diag, d0, r = float(k), float(k_diag), float(d0), float(r)
+    if not d0 > 0 or not r > 0:
+        raise ValueError(f"d0 and r must be > 0, got d0={d0}, r={r}")
+    den = (d0 * d0 + r * r) ** 2
+    return (k + 2 * k_diag * d0 ** 4 / den) / r, 2 * k_diag * r * d0 * d0 / den
