@@ -61,19 +61,61 @@ def _tets(X, cell, k):
             (c[k - 1], a[k], b[k], c[k])]
 
 
+def _tets_achiral(X, cell, k):
+    """Both alternating corner sets of a hexahedron (weight 1/2 each), or a prism's six staircase
+    cuts (weight 1/6 each, one per vertex order): [(tet, weight)]."""
+    from itertools import permutations
+
+    if len(cell) == 4:
+        a, b, c, d = (X[i] for i in cell)
+        nb = {0: (1, 2), 1: (0, 3), 2: (3, 0), 3: (2, 1)}
+        cols = (a, b, c, d)
+        out = []
+        for col in range(4):
+            for lay in (k, k - 1):
+                other = k - 1 if lay == k else k
+                out.append(((cols[col][lay], cols[col][other], cols[nb[col][0]][lay], cols[nb[col][1]][lay]), 0.5))
+        return out
+    out = []
+    for p, q, s in permutations([X[i] for i in cell]):
+        out += [((p[k - 1], q[k - 1], s[k - 1], p[k]), 1 / 6), ((q[k - 1], s[k - 1], p[k], q[k]), 1 / 6),
+                ((s[k - 1], p[k], q[k], s[k]), 1 / 6)]
+    return out
+
+
 def volume(o, p1, p2, p3):
     return float(np.dot(p1 - o, np.cross(p2 - o, p3 - o))) / 6.0
 
 
-def non_overlap(x, x0, cells, n, c1, c2, signed=True):
+def non_overlap(x, x0, cells, n, c1, c2, signed=True, cut="thesis"):
     E = 0.0
     for cell in cells:
         for k in range(1, n + 1):
-            for tet, tet0 in zip(_tets(x, cell, k), _tets(x0, cell, k)):
+            if cut == "thesis":
+                pairs = [(t, t0, 1.0) for t, t0 in zip(_tets(x, cell, k), _tets(x0, cell, k))]
+            else:
+                pairs = [(t, t0, wt) for (t, wt), (t0, _) in zip(_tets_achiral(x, cell, k), _tets_achiral(x0, cell, k))]
+            for tet, tet0, weight in pairs:
                 w, w0 = volume(*tet), volume(*tet0)
                 V = w * np.sign(w0) if signed else abs(w)
                 u = V / abs(w0)
-                E += c1 * (math.exp(-c2 * u) if u >= -1 else math.exp(c2) * (1 - c2 * (u + 1)))
+                E += weight * c1 * (math.exp(-c2 * u) if u >= -1 else math.exp(c2) * (1 - c2 * (u + 1)))
+    return E
+
+
+def link_springs(q, x, base, pairs, n, r, k_len, k_shear):
+    """The per-length coupling, from its definition: stretch and slide of each link at edge midpoints."""
+    E = 0.0
+    for a, b in pairs:
+        d0 = np.linalg.norm(base[b] - base[a])
+        for k in range(1, n + 1):
+            ta, tb = tangent(q[0, a, k - 1], q[1, a, k - 1]), tangent(q[0, b, k - 1], q[1, b, k - 1])
+            ma, mb = 0.5 * (x[a, k - 1] + x[a, k]), 0.5 * (x[b, k - 1] + x[b, k])
+            tau = (ta + tb) / np.linalg.norm(ta + tb)
+            delta = mb - ma
+            slide = float(delta @ tau)
+            eps = np.linalg.norm(delta - slide * tau) / d0 - 1
+            E += r * (0.5 * k_len * eps ** 2 + 0.5 * k_shear * (slide / d0) ** 2)
     return E
 
 
@@ -96,12 +138,13 @@ def pinch(x, base, lattice_ij, l, m, Ny, Nz):
     return E
 
 
-def radial_pinch(x, base, boundary, axis, Np):
+def radial_pinch(x, base, boundary, axis, Np, w=None):
     E = 0.0
+    w = np.ones(x.shape[1] - 1) if w is None else w
     for f in np.nonzero(boundary)[0]:
         rho0 = np.linalg.norm(base[f, 1:] - axis)
         for k in range(1, x.shape[1]):
-            E += Np * (np.linalg.norm(x[f, k, 1:] - axis) - rho0)
+            E += w[k - 1] * Np * (np.linalg.norm(x[f, k, 1:] - axis) - rho0)
     return E
 
 
@@ -121,14 +164,15 @@ def rotation_cartesian(x, base, ij, l, m, Nrot):
     return E
 
 
-def rotation_axisymmetric(x, base, ij, l, m, Nrot):
+def rotation_axisymmetric(x, base, ij, l, m, Nrot, w=None):
     E = 0.0
+    w = np.ones(x.shape[1] - 1) if w is None else w
     for f, (i, j) in enumerate(ij):
         if i != l - 1:
             continue
         a = 2 * math.pi * j / m
         e = np.array([0, -math.sin(a), math.cos(a)])
-        E -= Nrot * sum(e @ (x[f, k] - base[f]) for k in range(1, x.shape[1]))
+        E -= Nrot * sum(w[k - 1] * (e @ (x[f, k] - base[f])) for k in range(1, x.shape[1]))
     return E
 
 

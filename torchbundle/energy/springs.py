@@ -102,7 +102,9 @@ class Springs(EnergyTerm):
         self.register_buffer("pairs_ab", lattice.pairs.t().contiguous())  # (2, P): ends a and b
         if self.scaling == "per_length":
             base = lattice.base
-            self.register_buffer("d0_link", _length(base[lattice.pairs[:, 1]] - base[lattice.pairs[:, 0]], -1))
+            d0_vec = base[lattice.pairs[:, 1]] - base[lattice.pairs[:, 0]]  # (P, 3), x-component 0
+            self.register_buffer("d0_vec", d0_vec.t().contiguous())       # (3, P)
+            self.register_buffer("d0_link", _length(d0_vec, -1))
             self.register_buffer("edge", torch.tensor(lattice.r, dtype=torch.float64))
             return
         straight, diagonal = spring_layout(lattice.pairs, lattice.n)
@@ -118,10 +120,12 @@ class Springs(EnergyTerm):
         if self.scaling != "per_length":
             raise ValueError("Springs.link_strains is the per_length coupling; this model has scaling='thesis'")
         P = self.pairs_ab.shape[1]
-        mid = geom.xc - (0.5 * self.edge) * geom.tc  # edge midpoints, (..., 3, F, n)
-        ma, mb = _ends(mid, self.pairs_ab, P)
         ta, tb = _ends(geom.tc, self.pairs_ab, P)
-        delta = mb - ma
+        # Δ_k = m[b,k] - m[a,k] = D0 + r (Σ_{s<k} (t_b - t_a)_s + (t_b - t_a)_k / 2), summed from the
+        # tangent differences: exactly D0 at q = 0 (zero strain, not rounding), no cancellation
+        # between the positions of close neighbours
+        dt = tb - ta
+        delta = self.d0_vec[..., None] + self.edge * (torch.cumsum(dt, dim=-1) - 0.5 * dt)
         tsum = ta + tb
         slide = (delta * tsum).sum(-3) / _length(tsum, -3)          # δ = Δ·τ
         perp_sq = torch.clamp_min((delta * delta).sum(-3) - slide * slide, 0.0)
