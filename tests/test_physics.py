@@ -211,3 +211,119 @@ def test_axial_energy_is_minus_force_times_end_shortening():
     q[0, 0, :2] = 0.5  # two edges of four turn by 0.5
     shortening = 2.0 / 4 * 2 * (1 - math.cos(0.5))
     assert model.energy(q).item() == pytest.approx(-1.5 * shortening, rel=1e-13)
+
+
+# -- mirror and rotation symmetry --------------------------------------------------------------
+def map_state(q, perm, mirror=None, beta=None):
+    """The state of the mirrored (``"y"``: y -> -y about the axis, ``"z"``) or turned (β about +x)
+    bundle: tangents (t_x, t_y, t_z) map to (t_x, -t_y, t_z) (θ -> -θ), (t_x, t_y, -t_z) (φ -> -φ)
+    or the turned vector (geometry.py's θ = atan2(t_y, t_x), φ = asin t_z), and filament f's
+    angles move to filament perm[f]."""
+    if mirror == "y":
+        qm = torch.stack((-q[0], q[1]))
+    elif mirror == "z":
+        qm = torch.stack((q[0], -q[1]))
+    else:
+        t = tb.tangents(q)
+        c, s = math.cos(beta), math.sin(beta)
+        tx, ty, tz = t[..., 0], c * t[..., 1] - s * t[..., 2], s * t[..., 1] + c * t[..., 2]
+        qm = torch.stack((torch.atan2(ty, tx), torch.atan2(tz, torch.hypot(tx, ty))))
+    out = torch.empty_like(q)
+    out[:, perm] = qm
+    return out
+
+
+def symmetric_scene(lat, nrot=0.2, twist=0.3, clamp=True, cut="achiral", scaling="per_length", pinch=(0.4, 0.25)):
+    """Every built-in term. A mirror reverses the sense of the rotation load and of a twist: the
+    mirrored model has -nrot and -twist."""
+    terms = [tb.Bending(0.3, 2.0), tb.Springs(0.7, k_diag=0.4), tb.NonOverlap(0.05, 1.3, cut=cut),
+             tb.AxialLoad(0.6), tb.RotationLoad(nrot)]
+    if lat.kind == "cartesian":
+        terms.append(tb.PinchLoad(*pinch))
+    else:
+        terms += [tb.RadialPinchLoad(0.35), tb.Containment(3.0)]
+    bcs = [tb.Pinned(3.0, twist=twist), tb.ClampedJoint(end="base")] + ([tb.Clamped(2.0, end="far")] if clamp else [])
+    return tb.Model(lat, terms, boundary=bcs, scaling=scaling)
+
+
+def symmetries():
+    """(lattice, perm, mirror, beta, mirrored?) for each lattice symmetry tested."""
+    out = []
+    l, m = 3, 4
+    cart = tb.CartesianLattice(l, m, 4, L, width=1.5, height=1.0)
+    i, j = cart.ij[:, 0], cart.ij[:, 1]
+    out.append(("cartesian y", cart, i * m + (m - 1 - j), "y", None))
+    out.append(("cartesian z", cart, (l - 1 - i) * m + j, "z", None))
+    sq = tb.CartesianLattice(3, 3, 4, L)
+    i, j = sq.ij[:, 0], sq.ij[:, 1]
+    # turning by +90° about +x maps (y, z) -> (-z, y) about the centre: (i, j) -> (j, 2 - i)
+    out.append(("cartesian 90", sq, j * 3 + (2 - i), None, math.pi / 2))
+    ax = tb.AxisymmetricLattice(2, 6, 4, L)
+    i, j = ax.ij[:, 0], ax.ij[:, 1]
+    out.append(("axisymmetric z", ax, i * 6 + (-j) % 6, "z", None))
+    out.append(("axisymmetric y", ax, i * 6 + (3 - j) % 6, "y", None))
+    out.append(("axisymmetric 60", ax, i * 6 + (j + 1) % 6, None, math.pi / 3))
+    hexa = tb.HexagonalLattice(1, 4, L)
+    out.append(("hexagonal", hexa, None, "z", None))
+    return out
+
+
+@pytest.mark.parametrize("case", range(7))
+def test_every_term_is_invariant_under_the_lattice_symmetries(case):
+    name, lat, perm, mirror, beta = symmetries()[case]
+    if perm is None:  # find it from the points: the mirror image of filament f's base
+        yz = lat.base[:, 1:] - lat.axis
+        image = yz * torch.tensor([1.0, -1.0] if mirror == "z" else [-1.0, 1.0], dtype=torch.float64)
+        perm = torch.cdist(image, yz).argmin(1)
+        assert torch.allclose(yz[perm], image, atol=1e-12)
+    flip = -1.0 if mirror else 1.0
+    # the thesis's angle clamp θ² + φ² is not invariant under a turn (θ, φ mix non-linearly)
+    model = symmetric_scene(lat, clamp=mirror is not None)
+    # a quarter turn takes the y faces to the z faces: N_y and N_z swap
+    image = symmetric_scene(lat, nrot=0.2 * flip, twist=0.3 * flip, clamp=mirror is not None,
+                            pinch=(0.4, 0.25) if mirror else (0.25, 0.4))
+    for seed in range(3):
+        q = model.initial_state(seed, 0.5)
+        a, b = model.energies(q), image.energies(map_state(q, perm, mirror, beta))
+        assert set(a) == set(b)
+        for term in a:
+            assert float(b[term]) == pytest.approx(float(a[term]), rel=1e-12, abs=1e-14), (name, term)
+
+
+def test_the_thesis_cut_is_chiral():
+    """The check above fails for the thesis's cut: a mirror changes its non-overlap energy."""
+    _, lat, perm, mirror, _ = symmetries()[3]
+    model = symmetric_scene(lat, nrot=0.0, twist=0.0, cut="thesis")
+    q = model.initial_state(0, 0.5)
+    a, b = model.energies(q)["non_overlap"], model.energies(map_state(q, perm, mirror))["non_overlap"]
+    assert abs(float(a - b)) > 1e-3 * float(a)
+
+
+def test_prism_cut_is_independent_of_vertex_order():
+    lat = tb.HexagonalLattice(1, 4, L)
+    other = tb.HexagonalLattice(1, 4, L)
+    other.cells = lat.cells[:, [1, 2, 0]].clone()  # each triangle listed from its next vertex
+    q = tb.Model(lat).initial_state(3, 0.5)
+    for cut, same in (("achiral", True), ("thesis", False)):
+        a = float(tb.Model(lat, [tb.NonOverlap(0.05, 1.3, cut=cut)]).energy(q))
+        b = float(tb.Model(other, [tb.NonOverlap(0.05, 1.3, cut=cut)]).energy(q))
+        assert (abs(a - b) <= 1e-13 * a) == same, (cut, a, b)
+
+
+@pytest.mark.slow  # 30 s on the shared machine
+def test_mirror_of_a_minimum_is_a_minimum_with_the_same_energy():
+    """Solved to gtol 1e-8 (L-BFGS stalls near 2.5e-9 RMS on this scene)."""
+    lat = tb.AxisymmetricLattice(2, 6, 6, L)
+    i, j = lat.ij[:, 0], lat.ij[:, 1]
+    perm = i * 6 + (-j) % 6
+    model = tb.Model(lat, [tb.Bending(0.01, 0.1), tb.Springs(0.5), tb.NonOverlap(0.01, 4.0), tb.AxialLoad(0.05),
+                           tb.RadialPinchLoad(0.3)], boundary=[tb.ClampedJoint(), tb.Pinned(100.0)])
+    res = tb.minimize(model, model.initial_state(0), method="scipy", gtol=1e-8)
+    assert res.converged
+    qm = map_state(res.q, perm, "z")
+    e, g = model.energy_and_grad(qm)
+    assert float(e) == pytest.approx(float(res.energy), rel=1e-13)
+    _, g0 = model.energy_and_grad(res.q)
+    assert float(tb.grad_rms(g)) == pytest.approx(float(tb.grad_rms(g0)), rel=1e-9)  # the gradient maps too
+    again = tb.minimize(model, qm, method="scipy", gtol=1e-8)
+    assert float(res.energy) - float(again.energy) < 1e-12 * abs(float(res.energy))
