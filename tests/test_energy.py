@@ -15,7 +15,9 @@ def random_state(model, seed=0, scale=0.3):
 
 
 def terms_for(lat):
-    common = [tb.Bending(0.3, 2.0), tb.Springs(0.7, k_diag=0.4), tb.NonOverlap(0.05, 1.3), tb.AxialLoad(0.6),
+    # the thesis's cut, compared with the loops of tests/reference.py (the achiral cut and the
+    # per-length scaling: tests/test_physics.py)
+    common = [tb.Bending(0.3, 2.0), tb.Springs(0.7, k_diag=0.4), tb.NonOverlap(0.05, 1.3, cut="thesis"), tb.AxialLoad(0.6),
               tb.RotationLoad(0.2), tb.Pinned(3.0, twist=0.3), tb.Clamped(2.0), tb.ClampedJoint()]
     if lat.kind == "cartesian":
         return common + [tb.PinchLoad(0.4, 0.25)]
@@ -34,7 +36,7 @@ def loop_energy(name, lat, q):
         "bending": lambda: ref.bending(qn, stiff, n, L, 0.3, 2.0),
         "springs": lambda: ref.springs(x, x0, lat.pairs.tolist(), n, 0.7, 0.4),
         "non_overlap": lambda: ref.non_overlap(x, x0, lat.cells.tolist(), n, 0.05, 1.3),
-        "axial": lambda: ref.axial(x, 0.6),
+        "axial": lambda: ref.axial(x, 0.6) - 0.6 * lat.num_filaments * L,  # relative to the reference end
         "pinch": lambda: ref.pinch(x, base, ij, l, m, 0.4, 0.25),
         "radial_pinch": lambda: ref.radial_pinch(x, base, lat.boundary.numpy(), axis, 0.35),
         "rotation": lambda: (ref.rotation_cartesian if lat.kind == "cartesian" else ref.rotation_axisymmetric)(
@@ -46,7 +48,7 @@ def loop_energy(name, lat, q):
 
 
 def test_every_term_matches_loop_reference(small_lattice):
-    model = tb.Model(small_lattice, terms_for(small_lattice))
+    model = tb.Model(small_lattice, terms_for(small_lattice), scaling="thesis")
     for seed in range(3):
         q = random_state(model, seed)
         got = model.energies(q)
@@ -57,7 +59,8 @@ def test_every_term_matches_loop_reference(small_lattice):
 def test_triangulated_non_overlap_matches_loop():
     rng = np.random.default_rng(3)
     lat = tb.TriangulatedLattice(rng.uniform(-1, 1, (9, 2)), 3, 1.5)
-    model = tb.Model(lat, [tb.NonOverlap(0.05, 1.3), tb.RadialPinchLoad(0.35), tb.Springs(0.7, 0.4)])
+    model = tb.Model(lat, [tb.NonOverlap(0.05, 1.3, cut="thesis"), tb.RadialPinchLoad(0.35), tb.Springs(0.7, 0.4)],
+                     scaling="thesis")
     q = random_state(model, 1)
     e = model.energies(q)
     assert e["non_overlap"].item() == pytest.approx(loop_energy("non_overlap", lat, q), rel=1e-11)
@@ -100,7 +103,7 @@ def test_springs_of_a_tilted_filament():
     """Two filaments W apart along y; filament b tilted rigidly by θ0 in the x-y plane."""
     n, L, W, K, Kd, th0 = 6, 3.0, 0.5, 0.8, 0.3, 0.1
     lat = tb.CartesianLattice(1, 2, n, L, width=W)
-    model = tb.Model(lat, [tb.Springs(K, k_diag=Kd)])
+    model = tb.Model(lat, [tb.Springs(K, k_diag=Kd)], scaling="thesis")
     q = torch.zeros(model.state_shape, dtype=torch.float64)
     q[0, 1] = th0
     r = L / n
@@ -117,7 +120,7 @@ def test_springs_of_a_tilted_filament():
 
 def test_unsigned_non_overlap_matches_thesis():
     lat = tb.CartesianLattice(2, 2, 3, 1.0)
-    model = tb.Model(lat, [tb.NonOverlap(0.1, 2.0, signed=False)])
+    model = tb.Model(lat, [tb.NonOverlap(0.1, 2.0, signed=False, cut="thesis")], scaling="thesis")
     q = random_state(model, 2, scale=1.0)
     x = ref.nodes(q.numpy(), lat.base.numpy(), 3, 1.0)
     x0 = ref.nodes(np.zeros_like(q.numpy()), lat.base.numpy(), 3, 1.0)
@@ -128,6 +131,6 @@ def test_axial_load_is_end_shortening_work():
     lat = tb.CartesianLattice(1, 1, 4, 2.0)
     model = tb.Model(lat, [tb.AxialLoad(1.5)])
     q = torch.zeros(model.state_shape, dtype=torch.float64)
-    assert model.energy(q).item() == pytest.approx(1.5 * 2.0)
-    q[0, 0, :] = math.pi / 2
-    assert model.energy(q).item() == pytest.approx(0.0, abs=1e-14)
+    assert model.energy(q).item() == 0.0  # relative to the reference end x = L
+    q[0, 0, :] = math.pi / 2  # the end node comes back to x = 0: shortening L
+    assert model.energy(q).item() == pytest.approx(-1.5 * 2.0, abs=1e-14)
