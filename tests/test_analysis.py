@@ -185,8 +185,9 @@ def test_ring_index():
 
 def small_cartesian(nx=0.0, ny=0.0):
     lat = tb.CartesianLattice(3, 3, 6, 3.0)
-    return tb.Model(lat, [tb.Bending(1, 10), tb.Springs(0.01), tb.NonOverlap(1e-3, 1.0), tb.AxialLoad(nx),
-                          tb.PinchLoad(ny, ny)], [tb.Pinned(1000.0)])
+    # coefficients chosen for the thesis's per-node form (docs/model-physics.md §1)
+    return tb.Model(lat, [tb.Bending(1, 10), tb.Springs(0.01), tb.NonOverlap(1e-3, 1.0, cut="thesis"), tb.AxialLoad(nx),
+                          tb.PinchLoad(ny, ny)], [tb.Pinned(1000.0)], scaling="thesis")
 
 
 def test_classify_solved_pinched_and_buckled_cartesian():

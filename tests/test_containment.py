@@ -197,10 +197,10 @@ def breakthrough_model(containment: bool):
     """Axisymmetric 3×8, n = 12, the literal reading of MODEL.md §6 (B_int 0.01,
     B_ext 0.1, K 1e-4, C3 10, L 2.6) under a radial pinch N_p = 0.2."""
     lat = tb.AxisymmetricLattice(3, 8, 12, 2.6)
-    terms = [tb.Bending(0.01, 0.1), tb.Springs(1e-4), tb.NonOverlap(1e-3, 1.0), tb.RadialPinchLoad(0.2)]
+    terms = [tb.Bending(0.01, 0.1), tb.Springs(1e-4), tb.NonOverlap(1e-3, 1.0, cut="thesis"), tb.RadialPinchLoad(0.2)]
     if containment:
         terms.append(tb.Containment(CONTAINMENT_C, margin=CONTAINMENT_MARGIN))
-    return tb.Model(lat, terms, boundary=[tb.Clamped(10.0), tb.Pinned(10.0)])
+    return tb.Model(lat, terms, boundary=[tb.Clamped(10.0), tb.Pinned(10.0)], scaling="thesis")
 
 
 CONTAINMENT_C, CONTAINMENT_MARGIN = 10.0, 0.05
@@ -226,9 +226,9 @@ def test_cartesian_breakthrough_through_the_faces():
     lat = tb.CartesianLattice(4, 4, 12, 2.6)
 
     def model(extra):
-        return tb.Model(lat, [tb.Bending(0.01, 0.1), tb.Springs(1e-4), tb.NonOverlap(1e-3, 1.0),
+        return tb.Model(lat, [tb.Bending(0.01, 0.1), tb.Springs(1e-4), tb.NonOverlap(1e-3, 1.0, cut="thesis"),
                               tb.PinchLoad(0.05, 0.05), tb.AxialLoad(0.3)] + extra,
-                        boundary=[tb.Clamped(10.0), tb.Pinned(10.0)])
+                        boundary=[tb.Clamped(10.0), tb.Pinned(10.0)], scaling="thesis")
 
     free, held = model([]), model([tb.Containment(10.0, margin=0.05)])
     res_free = tb.minimize(free, free.initial_state(0), method="scipy", gtol=1e-5, max_iter=3000)

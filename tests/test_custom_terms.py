@@ -19,7 +19,7 @@ def builtin_terms():
         (tb.Bending(0.3, 2.0), True, True),
         (tb.Springs(0.7, k_diag=0.4), True, True),
         (tb.NonOverlap(0.05, 1.3), False, False),
-        (tb.AxialLoad(0.6), False, True),
+        (tb.AxialLoad(0.6), True, True),  # work relative to the reference end: zero at q = 0
         (tb.PinchLoad(0.4, 0.25), False, False),
         (tb.RadialPinchLoad(0.35), False, False),
         (tb.RotationLoad(0.2), False, False),

@@ -45,7 +45,7 @@ def test_row_gather_volumes_equal_flat_layout(lat):
 @pytest.mark.parametrize("lat", lattices(), ids=lambda l: l.kind + str(l.num_filaments))
 def test_row_gather_springs_equal_flat_layout(lat):
     term = tb.Springs(0.7, k_diag=0.4)
-    model = tb.Model(lat, [term])
+    model = tb.Model(lat, [term], scaling="thesis")  # the thesis's spring layout
     q = random_state((3,) + model.state_shape, 2)
     x = model.positions(q).flatten(-3, -2)
     flat = 0.5 * (0.7 * spring_strain_sq(x, term.straight, term.d0_straight).sum(-1)
@@ -69,8 +69,10 @@ def test_batched_energy_equals_scene_by_scene():
 def small_batch(S=3):
     lat = tb.AxisymmetricLattice(2, 4, 8, 6.0)
     loads = torch.linspace(0.1, 0.3, S, dtype=torch.float64)
-    model = tb.Model(lat, [tb.Bending(1.0, 10.0), tb.Springs(0.01), tb.NonOverlap(1e-3, 1.0), tb.AxialLoad(loads),
-                           tb.RadialPinchLoad(0.05)], boundary=[tb.Clamped(100.0), tb.Pinned(100.0)])
+    # the scene these solver checks were measured on: the thesis's per-node form and cut
+    model = tb.Model(lat, [tb.Bending(1.0, 10.0), tb.Springs(0.01), tb.NonOverlap(1e-3, 1.0, cut="thesis"),
+                           tb.AxialLoad(loads), tb.RadialPinchLoad(0.05)],
+                     boundary=[tb.Clamped(100.0), tb.Pinned(100.0)], scaling="thesis")
     return model, model.initial_state(list(range(S)))
 
 

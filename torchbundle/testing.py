@@ -153,11 +153,12 @@ def assert_reference_stationary(term: EnergyTerm, lattice=None, *, zero_energy: 
     with ``zero_energy``, the energy too): ``|E| <= atol`` and
     ``max |∂E/∂q| <= atol``.
 
-    True of elastic energies measured from the reference state and of
-    constraints the reference satisfies; not of loads or of the non-overlap
-    penalty, which are nonzero there. ``zero_energy=False`` checks only
-    stationarity (e.g. :class:`~torchbundle.AxialLoad`, whose energy at
-    ``q = 0`` is ``N_x F L`` but which has no first-order change there).
+    True of elastic energies measured from the reference state, of
+    constraints the reference satisfies and of the axial load (its work is
+    zero at ``q = 0`` and has no first-order change there); not of the
+    distributed loads (zero energy, but a slope) or of the non-overlap
+    penalty (``C1 Σ ω e^{-C2}`` there). ``zero_energy=False`` checks only
+    stationarity.
 
     Raises:
         AssertionError: the energy or the gradient at ``q = 0`` is not zero.

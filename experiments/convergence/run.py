@@ -65,6 +65,7 @@ def main():
                               time_limit=args.time, max_iter=100000)
             wall = time.time() - t
             cls = tb.analysis.classify(model, res.q)
+            terms = {k: [float(x) for x in v.reshape(-1)] for k, v in model.energies(res.q).items()}
             for i, s in enumerate(seeds):
                 m = cls.measures[i]
                 rows.append(dict(scene=name, n=n, seed=s, label=cls.labels[i], alternating=cls.alternating[i],
@@ -72,7 +73,8 @@ def main():
                                  iterations=int(res.iterations[i]), wall_s=wall,
                                  energy=float(res.energy[i]), energy_per_length=float(res.energy[i]) / model.lattice.length,
                                  end_shortening=m["end_shortening_mean"], pinch_depth=m["pinch_depth_max"],
-                                 ring_handedness=m["ring_handedness"], twist_mean=m["twist_mean"], springs=springs))
+                                 ring_handedness=m["ring_handedness"], twist_mean=m["twist_mean"], springs=springs,
+                                 terms={k: v[i] for k, v in terms.items()}))
                 print(json.dumps(rows[-1]), flush=True)
             out.write_text(json.dumps(rows, indent=1))
 
