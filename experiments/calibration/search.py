@@ -71,8 +71,9 @@ def solve_batch(lattice, scenes: list[dict], *, bc: str, max_iter: int, time_lim
     """
     col = lambda key, default=0.0: torch.tensor([float(s.get(key, default)) for s in scenes],  # noqa: E731
                                                 dtype=torch.float64)
-    terms = [tb.Bending(col("b_int"), col("b_ext")), tb.Springs(col("k")), tb.NonOverlap(col("c1"), col("c2")),
-             tb.AxialLoad(col("nx"))]
+    # the calibration was made in the thesis's per-node form with its cut (docs/model-physics.md)
+    terms = [tb.Bending(col("b_int"), col("b_ext")), tb.Springs(col("k")),
+             tb.NonOverlap(col("c1"), col("c2"), cut="thesis"), tb.AxialLoad(col("nx"))]
     if lattice.kind == "cartesian":
         terms.append(tb.PinchLoad(col("ny"), col("nz")))
         terms.append(tb.RotationLoad(col("nrot")))
@@ -81,7 +82,7 @@ def solve_batch(lattice, scenes: list[dict], *, bc: str, max_iter: int, time_lim
     boundary = [tb.Clamped(col("c3"))]
     if bc == "clamped_pinned":
         boundary.append(tb.Pinned(col("c3")))
-    model = tb.Model(lattice, terms, boundary)
+    model = tb.Model(lattice, terms, boundary, scaling="thesis")
     q0 = model.initial_state([int(s["seed"]) for s in scenes])
     t0 = time.perf_counter()
     res = tb.minimize(model, q0, method="batched", gtol=gtol, max_iter=max_iter, time_limit=time_limit,
