@@ -92,7 +92,7 @@ LATTICES = {
 def test_matches_loop_reference(kind):
     lat = LATTICES[kind]()
     margin = 0.01 if kind == "jittered" else 0.2  # jitter leaves some interior filaments near the hull
-    model = tb.Model(lat, [tb.Containment(3.0, margin=margin)])
+    model = tb.Model(lat, [tb.Containment(3.0, margin=margin)], scaling="thesis")  # the loop's per-node sum
     for seed in range(3):
         # Interior filaments swing widely, the sheath less, so that it stays
         # star-shaped about its centre (where the sheath radius is defined).
@@ -110,13 +110,18 @@ def test_centre_filament_pushed_through_a_face():
     excess along the ray is k r sin θ0 - 0.5 and E = c Σ_k max(0, ·)²."""
     n, L, th0, c = 6, 3.0, 0.5, 7.0
     lat = tb.CartesianLattice(3, 3, n, L, width=1.0, height=0.8)
-    model = tb.Model(lat, [tb.Containment(c)])
+    model = tb.Model(lat, [tb.Containment(c)], scaling="thesis")
     q = torch.zeros(model.state_shape, dtype=torch.float64)
     q[0, 4] = th0
     r = L / n
     expected = c * sum(max(0.0, k * r * math.sin(th0) - 0.5) ** 2 for k in range(1, n + 1))
     assert expected > 0
     assert model.energy(q).item() == pytest.approx(expected, rel=1e-13)
+    # per unit length: the trapezoid weights r, ..., r, r/2 on nodes 1..n
+    per_length = tb.Model(lat, [tb.Containment(c)])
+    w = [r] * (n - 1) + [r / 2]
+    expected = c * sum(w[k - 1] * max(0.0, k * r * math.sin(th0) - 0.5) ** 2 for k in range(1, n + 1))
+    assert per_length.energy(q).item() == pytest.approx(expected, rel=1e-13)
 
 
 def test_round_sheath_is_the_circle_through_its_filaments():
@@ -125,7 +130,7 @@ def test_round_sheath_is_the_circle_through_its_filaments():
     Catmull-Rom slopes vanish and ρ_b = R at every angle: excess = ρ - R."""
     m, n, L, R, phi = 6, 4, 2.0, 1.0, 0.6
     lat = tb.AxisymmetricLattice(2, m, n, L, radius=R)
-    model = tb.Model(lat, [tb.Containment(2.0)])
+    model = tb.Model(lat, [tb.Containment(2.0)], scaling="thesis")
     term = model.term("containment")
     assert term.interior[0].item() == 0
     q = torch.zeros(model.state_shape, dtype=torch.float64)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 
 from ..geometry import Geometry, safe_norm
-from .base import EnergyTerm
+from .base import EnergyTerm, node_weights
 
 
 def cross2(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -95,7 +95,11 @@ def sheath_excess(v: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
 class Containment(EnergyTerm):
     """Keeps interior nodes inside the sheath of each node layer (docs/containment.md).
 
-    ``E = c Σ_{f interior} Σ_{k=1..n} max(0, ρ[f,k] - ρ_b,k(α[f,k]) + margin)²``
+    ``E = c Σ_{f interior} Σ_{k=1..n} w_k max(0, ρ[f,k] - ρ_b,k(α[f,k]) + margin)²``
+
+    ``w_k``: the node weights of the model's ``scaling``
+    (:func:`~torchbundle.energy.base.node_weights`): the trapezoid ``r, ..., r,
+    r/2`` for ``"per_length"`` (``c`` per unit length), 1 for ``"thesis"``.
 
     At layer ``k`` the sheath passes through the boundary filaments' nodes
     ``x[b,k]`` (y, z), taken in counter-clockwise order about the boundary's
@@ -144,6 +148,7 @@ class Containment(EnergyTerm):
             raise ValueError(f"Containment needs a boundary of at least 3 filaments to enclose the others; "
                              f"this {lattice.kind} lattice has {int(lattice.boundary.sum())}")
         self.register_buffer("ring", boundary_cycle(lattice))
+        self.register_buffer("weights", node_weights(lattice, self.scaling))
         self.register_buffer("interior", torch.nonzero(~lattice.boundary).flatten())
         if self.interior.numel():
             yz = lattice.base[:, 1:]
@@ -167,4 +172,4 @@ class Containment(EnergyTerm):
         if self.interior.numel() == 0:
             return geom.q.new_zeros(geom.batch_shape)
         over = torch.relu(self.excess(geom) + self.margin)
-        return self.c * (over ** 2).sum((-1, -2))
+        return self.c * (over ** 2 * self.weights).sum((-1, -2))
