@@ -13,6 +13,8 @@ from .model import Model
 from .compiling import compile, is_compiled, uncompile  # noqa: A001  tb.compile(model): the energy path through torch.compile
 from .solve import IterationInfo, NonFiniteError, Result, grad_rms, minimize, scipy_hessp, scipy_objective
 from . import analysis, stability  # noqa: E402  tb.analysis.classify, tb.stability.critical_load
+from . import implicit  # noqa: E402  tb.implicit.attach: differentiable equilibria
+from .implicit import NotAMinimumError, implicit_equilibrium  # noqa: E402
 from .continuation import continuation, seed_consistency  # noqa: E402  load paths
 from .io import load_result
 
@@ -27,5 +29,6 @@ __all__ = [
     "BoundaryCondition", "Pinned", "Clamped", "ClampedJoint",
     "Model", "Geometry", "tangents", "positions", "compile", "uncompile", "is_compiled",
     "minimize", "Result", "IterationInfo", "NonFiniteError", "grad_rms", "scipy_objective", "scipy_hessp",
-    "testing", "load_result", "analysis", "stability", "continuation", "seed_consistency", "__version__",
+    "testing", "load_result", "analysis", "stability", "implicit",
+    "implicit_equilibrium", "NotAMinimumError", "continuation", "seed_consistency", "__version__",
 ]

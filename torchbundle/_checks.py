@@ -35,11 +35,17 @@ def as_coefficient(name: str, value, nonnegative: bool) -> torch.Tensor:
     """A term coefficient as a float64 tensor of batch shape ``()`` or ``(S,)``.
 
     ``nonnegative`` is for stiffnesses and penalties; loads may have any sign.
+
+    A tensor with ``requires_grad=True`` keeps its autograd connection: the
+    result is the tensor itself (an integer tensor cannot require grad), so energies built from it differentiate back to the caller's
+    tensor (``tb.implicit``). Any other tensor is copied (detached), so a
+    later in-place change of the caller's tensor cannot change the term.
+    The checks read the detached values either way.
     """
     if isinstance(value, bool):
         raise TypeError(f"{name} must be a number or a tensor, got {value!r}")
     if isinstance(value, torch.Tensor):
-        t = value.detach().clone()
+        t = value if value.requires_grad else value.detach().clone()
         if not (t.is_floating_point() or t.dtype in (torch.int32, torch.int64)):
             raise TypeError(f"{name} must be a real tensor, got dtype {t.dtype}")
         t = t.to(torch.float64) if not t.is_floating_point() else t
@@ -52,9 +58,10 @@ def as_coefficient(name: str, value, nonnegative: bool) -> torch.Tensor:
             raise TypeError(f"{name} must be a number or a tensor, got {value!r}") from None
     if t.ndim > 1:
         raise ValueError(f"{name} must be a scalar or a 1-D tensor of one value per scene, got shape {tuple(t.shape)}")
-    if not bool(torch.isfinite(t).all()):
+    v = t.detach()
+    if not bool(torch.isfinite(v).all()):
         raise ValueError(f"{name} must be finite, got {value!r}: a NaN or inf coefficient makes every energy "
                          f"NaN; check the value in the config or the computation that produced it")
-    if nonnegative and bool((t < 0).any()):
+    if nonnegative and bool((v < 0).any()):
         raise ValueError(f"{name} must be >= 0 (a stiffness or penalty), got {value!r}")
     return t

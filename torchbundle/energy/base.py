@@ -60,6 +60,11 @@ The contract:
   ``(...)`` before multiplying by it, or reshape it with :func:`per_scene`
   (``per_scene(self.c, 2)`` broadcasts against (..., F, n)). Never use a
   global or a plain Python float for a coefficient a batch may vary.
+  A tensor given with ``requires_grad=True`` is stored as it is (the buffer
+  *is* the caller's tensor, or a cast or view of it after ``model.to`` or
+  ``model.select``), so energies, and through ``tb.implicit`` equilibria,
+  differentiate back to it; a copy of the term (``copy.deepcopy``,
+  ``model.select``) shares it instead of cutting the graph.
 * ``name`` is the term's key in :meth:`Model.energies
   <torchbundle.Model.energies>`; a model may hold each name once.
 * ``supports`` names the lattice kinds (``"cartesian"``, ``"axisymmetric"``,
@@ -93,6 +98,7 @@ the built-ins are catalogued in ``conf/terms/``)::
 """
 from __future__ import annotations
 
+import copy
 from typing import Iterable
 
 import torch
@@ -143,6 +149,19 @@ class EnergyTerm(nn.Module):
         """
         self.register_buffer(attr, as_coefficient(label or f"{type(self).__name__}.{attr}", value, nonnegative))
         self._coefficients.append(attr)
+
+    def __deepcopy__(self, memo):
+        # A buffer that requires grad (a coefficient given as a differentiable
+        # tensor) is shared by the copy, not copied: a copy of a leaf would be a
+        # new leaf cut from the caller's graph, and a non-leaf cannot be
+        # deep-copied at all. Everything else is copied as nn.Module does.
+        for b in self._buffers.values():
+            if b is not None and b.requires_grad and id(b) not in memo:
+                memo[id(b)] = b
+        new = type(self).__new__(type(self))
+        memo[id(self)] = new
+        new.__dict__.update(copy.deepcopy(self.__dict__, memo))
+        return new
 
     @property
     def coefficient_names(self) -> list[str]:
