@@ -205,7 +205,7 @@ def lowest_eigenvalue(model: Model, q: torch.Tensor | None = None, **kwargs) -> 
 
 
 def critical_load(build: Callable[[float], Model], lo: float, hi: float, q: torch.Tensor | None = None,
-                  rtol: float = 1e-4, *, max_evals: int = 100, **eig_kwargs) -> float:
+                  rtol: float = 1e-4, *, max_evals: int = 100, grad: bool = False, **eig_kwargs):
     """The load at which the smallest Hessian eigenvalue of state ``q`` crosses zero.
 
     ``f(P) = λ_min(H(build(P), q))`` is computed at the ends of the bracket
@@ -226,10 +226,22 @@ def critical_load(build: Callable[[float], Model], lo: float, hi: float, q: torc
             ``q = 0`` with no load at all); pass a solved state instead.
         rtol: relative tolerance in the load.
         max_evals: limit on Hessian eigen-solves.
+        grad: return the load as a 0-dim tensor attached to the autograd
+            graph of the model's coefficients given as tensors with
+            ``requires_grad=True`` (those ``build`` closes over). At the root
+            ``λ(θ, P_cr) = 0``, so ``dP_cr/dθ = -(∂λ/∂θ)/(∂λ/∂P)``, and with the
+            unit eigenvector ``v`` at the critical point ``∂λ/∂· = vᵀ(∂H/∂·)v``
+            (Hellmann-Feynman), computed by autograd from ``vᵀHv`` (double
+            backward). For this ``build`` is called once more with the load as a
+            0-dim float64 tensor that requires grad, and must pass it on as a
+            tensor (``tb.AxialLoad(load)``, not ``float(load)``). The state
+            ``q`` is held fixed, as in the value. At a multiple eigenvalue
+            (a single filament's θ and φ modes) the derivative is that of the
+            mode found; by the symmetry that makes them equal, it is the same.
         **eig_kwargs: passed to :func:`lowest_eigenvalues` (``method``, ``tol``...).
 
     Returns:
-        The critical load, a float.
+        The critical load, a float (``grad=False``) or a 0-dim float64 tensor.
 
     Raises:
         ValueError: a bad bracket, or one whose ends give eigenvalues of the
@@ -267,8 +279,37 @@ def critical_load(build: Callable[[float], Model], lo: float, hi: float, q: torc
     from scipy.optimize import brentq
 
     scale = max(abs(lo), abs(hi))
-    return float(brentq(f, lo, hi, xtol=rtol * scale * 1e-2, rtol=max(rtol, 4 * np.finfo(float).eps),
+    p_cr = float(brentq(f, lo, hi, xtol=rtol * scale * 1e-2, rtol=max(rtol, 4 * np.finfo(float).eps),
                         maxiter=max_evals))
+    if not grad:
+        return p_cr
+    return _attach_critical_load(build, p_cr, q, eig_kwargs)
+
+
+def _attach_critical_load(build, p_cr: float, q, eig_kwargs) -> torch.Tensor:
+    """``P_cr`` as a tensor with ``dP_cr/dθ = -(vᵀ H_θ v)/(vᵀ H_P v)`` (see :func:`critical_load`)."""
+    from .implicit import detached
+
+    load = torch.tensor(p_cr, dtype=torch.float64, requires_grad=True)
+    model = build(load)
+    if not isinstance(model, Model):
+        raise TypeError(f"build(load) must return a torchbundle Model, got {type(model).__name__}")
+    qq = (model.reference_state() if q is None else q).detach()
+    v = lowest_eigenvalues(detached(model), qq, 1, **eig_kwargs).vectors[0]
+    with torch.enable_grad():
+        x = qq.clone().requires_grad_(True)
+        (g,) = torch.autograd.grad(model._energy_eager(x).sum(), x, create_graph=True)
+        (hv,) = torch.autograd.grad((g * v).sum(), x, create_graph=True)
+        lam = (hv * v).sum()  # vᵀ H v = λ at the critical point, a function of P and θ
+        (dlam_dp,) = torch.autograd.grad(lam, load, retain_graph=True, allow_unused=True)
+    if dlam_dp is None or float(dlam_dp) == 0.0:
+        raise ValueError("critical_load(grad=True): the lowest eigenvalue does not depend on the load as build "
+                         "passes it on; build must hand the load tensor to a term as a tensor "
+                         "(tb.AxialLoad(load)), not as float(load)")
+    dlam_dp = dlam_dp.detach()
+    # value p_cr; gradient -(∂λ/∂θ)/(∂λ/∂P) for every θ the model's buffers were built from
+    out = torch.tensor(p_cr, dtype=torch.float64) - (lam - lam.detach()) / dlam_dp
+    return out
 
 
 __all__ = ["Eigen", "HessianOperator", "hessian_vector_product", "lowest_eigenvalues", "lowest_eigenvalue",
