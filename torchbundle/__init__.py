@@ -15,6 +15,7 @@ from .solve import IterationInfo, NonFiniteError, Result, grad_rms, minimize, sc
 from . import analysis, stability  # noqa: E402  tb.analysis.classify, tb.stability.critical_load
 from . import implicit  # noqa: E402  tb.implicit.attach: differentiable equilibria
 from .implicit import NotAMinimumError, implicit_equilibrium  # noqa: E402
+from .fit import FitResult, Observation, fit  # noqa: E402  tb.fit (the module: torchbundle.fit in sys.modules)
 from .continuation import continuation, seed_consistency  # noqa: E402  load paths
 from .io import load_result
 
@@ -30,5 +31,5 @@ __all__ = [
     "Model", "Geometry", "tangents", "positions", "compile", "uncompile", "is_compiled",
     "minimize", "Result", "IterationInfo", "NonFiniteError", "grad_rms", "scipy_objective", "scipy_hessp",
     "testing", "load_result", "analysis", "stability", "implicit",
-    "implicit_equilibrium", "NotAMinimumError", "continuation", "seed_consistency", "__version__",
+    "implicit_equilibrium", "NotAMinimumError", "fit", "FitResult", "Observation", "continuation", "seed_consistency", "__version__",
 ]

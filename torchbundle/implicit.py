@@ -158,6 +158,8 @@ class HessianSolver:
         self.cg_maxiter = cg_maxiter or 10 * self.N
         self.products = 0
         self.cg_iterations = 0
+        self._batched_ok = True
+        self.chunk = 128  # directions per batched backward
         self.min_eigenvalue = None  # (S,) where computed
         qb = self.q if not self.single else self.q[0]
         with torch.enable_grad():
@@ -180,12 +182,31 @@ class HessianSolver:
             (hv,) = torch.autograd.grad(self._g, self._qq, grad_outputs=vv, retain_graph=True)
         return hv.detach()[None] if self.single else hv.detach()
 
+    def _columns(self, V: torch.Tensor) -> torch.Tensor:
+        """``H v`` for each of the K directions ``V`` (K, 2, F, n), the same in
+        every scene: (K, S, 2, F, n). One batched backward (vmap over the
+        directions) where autograd supports it, else K products."""
+        K = V.shape[0]
+        if K > self.chunk:
+            return torch.cat([self._columns(V[i:i + self.chunk]) for i in range(0, K, self.chunk)])
+        Vb = V[:, None].expand((K,) + tuple(self.q.shape))
+        Vb = Vb[:, 0] if self.single else Vb
+        if self._batched_ok:
+            try:
+                with torch.enable_grad():
+                    (hv,) = torch.autograd.grad(self._g, self._qq, grad_outputs=Vb.contiguous(), retain_graph=True,
+                                                is_grads_batched=True)
+                self.products += K
+                hv = hv.detach()
+                return hv[:, None] if self.single else hv
+            except RuntimeError:
+                self._batched_ok = False
+        return torch.stack([self.hvp(V[i].expand(self.q.shape)) for i in range(K)])
+
     def _dense(self):
         S, N = self.S, self.N
         eye = torch.eye(N, dtype=self.q.dtype, device=self.q.device)
-        cols = [self.hvp(eye[i].reshape(self.model.state_shape).expand(self.q.shape)).reshape(S, N)
-                for i in range(N)]
-        H = torch.stack(cols, dim=-1)
+        H = self._columns(eye.reshape((N,) + self.model.state_shape)).reshape(N, S, N).permute(1, 2, 0)
         H = 0.5 * (H + H.transpose(-1, -2))
         self._scale = H.diagonal(dim1=-2, dim2=-1).abs().amax(-1)
         tol = self.eig_rtol * self._scale
@@ -258,14 +279,19 @@ class HessianSolver:
         S, F, n = self.S, self.model.lattice.num_filaments, self.model.lattice.n
         colour = self._colours()
         blocks = self.q.new_zeros(S, F, 2, n, 2, n)
-        for c in range(int(colour.max()) + 1):
+        ncol = int(colour.max()) + 1
+        V = self.q.new_zeros((ncol, 2, n) + self.model.state_shape)
+        for c in range(ncol):
             sel = colour == c
             for comp in range(2):
                 for k in range(n):
-                    v = self.q.new_zeros(self.q.shape)
-                    v[:, comp, sel, k] = 1.0
-                    hv = self.hvp(v)  # (S, 2, F, n)
-                    blocks[:, sel, :, :, comp, k] = hv[:, :, sel, :].permute(0, 2, 1, 3)
+                    V[c, comp, k, comp, sel, k] = 1.0
+        HV = self._columns(V.reshape((-1,) + self.model.state_shape)).reshape((ncol, 2, n, S) + self.model.state_shape)
+        for c in range(ncol):
+            sel = colour == c
+            for comp in range(2):
+                # column (comp, k) of the block of every filament f of colour c: H[(·, f, ·), (comp, f, k)]
+                blocks[:, sel, :, :, comp, :] = HV[c, comp][:, :, :, sel, :].permute(1, 3, 2, 4, 0)
         B = blocks.reshape(S, F, 2 * n, 2 * n)
         B = 0.5 * (B + B.transpose(-1, -2))
         self._scale = B.diagonal(dim1=-2, dim2=-1).abs().flatten(1).amax(-1)  # max |H_ii|
@@ -371,13 +397,18 @@ def _swap(bufs):
 
 def mixed_vjp(model: Model, q: torch.Tensor, lam: torch.Tensor, bufs) -> list[torch.Tensor]:
     """``∂(g(q, θ)·λ)/∂θ`` for each buffer tensor θ in ``bufs`` (triples of
-    :func:`grad_buffers`), by double backward through the eager energy."""
-    old = _swap(bufs)
+    :func:`grad_buffers`), by double backward through the eager energy.
+
+    The buffers are replaced, for the call, by detached leaf copies of their
+    values: the caller's graph upstream of them is never run (or freed) here;
+    the gradients are returned for the caller's autograd to carry on."""
+    leaves = [(mod, name, t.detach().requires_grad_(True)) for mod, name, t in bufs]
+    old = _swap(leaves)
     try:
         with torch.enable_grad():
             qq = q.detach().requires_grad_(True)
             (g,) = torch.autograd.grad(model._energy_eager(qq).sum(), qq, create_graph=True)
-            ts = [t for _, _, t in bufs]
+            ts = [t for _, _, t in leaves]
             if not g.requires_grad:
                 return [torch.zeros_like(t) for t in ts]
             grads = torch.autograd.grad((g * lam).sum(), ts, allow_unused=True)
