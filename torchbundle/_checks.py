@@ -23,6 +23,10 @@ def check_int(name: str, value, minimum: int, hint: str = "") -> int:
 
 
 def check_positive(name: str, value) -> float:
+    if isinstance(value, torch.Tensor) and value.requires_grad:
+        raise TypeError(f"{name} is a number of the lattice's geometry and is not differentiable: got a tensor "
+                        f"that requires grad ({value!r}); pass float({name}), and differentiate with respect "
+                        f"to the energy terms' coefficients instead (tb.implicit)")
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise TypeError(f"{name} must be a real number, got {value!r}")
     value = float(value)

@@ -269,7 +269,9 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
         qa = attach(model, q, **implicit_kwargs)
         r = _residuals(model, qa, obs)
         phi = 0.5 * (r * r).sum()
-        grads = torch.autograd.grad(phi, [p[k] for k in names], allow_unused=True)
+        # retain_graph: coefficients built from the parameters (loads * p) are nodes of
+        # this graph that the Gauss–Newton Jacobian goes through again at the end
+        grads = torch.autograd.grad(phi, [p[k] for k in names], allow_unused=True, retain_graph=True)
         g = np.array([0.0 if d is None else float(d) for d in grads])
         f = float(phi.detach())
         if state["f0"] is None:

@@ -37,6 +37,10 @@ The Hessian is block-diagonal over the scenes of a batch (scenes never mix),
 so a batch ``q`` of shape (S, 2, F, n) with per-scene coefficients (S,) is
 one solve with S blocks.
 
+A coefficient computed from a parameter (``tb.AxialLoad(loads * p)``) is a
+node of the caller's graph: as anywhere in PyTorch, a second backward pass
+through it needs ``retain_graph=True`` in the first (or a rebuilt model).
+
 Limits: the lattice's length and radius are numbers, not differentiable
 (a tensor that requires grad is refused by the lattice with a message that
 says so); only the model's buffers carry gradients. ``q*`` must be an
@@ -293,16 +297,31 @@ class HessianSolver:
                 # column (comp, k) of the block of every filament f of colour c: H[(·, f, ·), (comp, f, k)]
                 blocks[:, sel, :, :, comp, :] = HV[c, comp][:, :, :, sel, :].permute(1, 3, 2, 4, 0)
         B = blocks.reshape(S, F, 2 * n, 2 * n)
+        # Exact blocks are symmetric (H is); a term coupling filaments beyond
+        # springs and cells leaks other filaments' columns into them, which shows
+        # as asymmetry: those get Jacobi on |diag| instead.
+        asym = (B - B.transpose(-1, -2)).flatten(2).norm(dim=-1) > 1e-8 * B.flatten(2).norm(dim=-1)
         B = 0.5 * (B + B.transpose(-1, -2))
         self._scale = B.diagonal(dim1=-2, dim2=-1).abs().flatten(1).amax(-1)  # max |H_ii|
         L, info = torch.linalg.cholesky_ex(B)
-        if bool((info != 0).any()):
-            # a filament's block is not positive definite (H indefinite, or a term
-            # couples filaments beyond springs and cells): Jacobi on |diag| there
+        indefinite = (info != 0) & ~asym
+        if bool(indefinite.any()):
+            # an exact diagonal block of H that is not positive definite: H is not either
+            bad = sorted({int(s) for s in torch.nonzero(indefinite)[:, 0]})
+            w = torch.stack([torch.linalg.eigvalsh(B[s])[indefinite[s]].min() for s in bad])
+            self._check_indefinite_blocks(bad, w)
+        fallback = (info != 0) | asym
+        if bool(fallback.any()):
             d = B.diagonal(dim1=-2, dim2=-1).abs().clamp_min(torch.finfo(B.dtype).tiny)
-            L = torch.where((info != 0)[..., None, None], torch.diag_embed(d.sqrt()), L)
+            L = torch.where(fallback[..., None, None], torch.diag_embed(d.sqrt()), L)
         self._PL = L  # (S, F, 2n, 2n)
         self._n, self._F = n, F
+
+    def _check_indefinite_blocks(self, bad, w):
+        raise NotAMinimumError(
+            f"q is not a minimum: the Hessian is indefinite in scene(s) {bad} (a filament's diagonal block of H "
+            f"has eigenvalue {', '.join(f'{float(x):.4g}' for x in w)}): a saddle or a maximum. Solve to a stable "
+            f"minimum first", w)
 
     def _precondition(self, r: torch.Tensor) -> torch.Tensor:
         S, F, n = self.S, self._F, self._n
