@@ -321,4 +321,143 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
                      evaluations=int(opt.nfev), wall_time=time.perf_counter() - t0, history=state["history"])
 
 
-__all__ = ["fit", "FitResult", "Observation"]
+# -- the recovery study (experiment=fit/recover_material) ---------------------------
+RECOVERY_DEFAULTS = {
+    "l": 2, "m": 4, "n": 6, "length": 1.0, "radius": 1.0,
+    "truth": {"b_int": 0.01, "b_ext": 0.1, "k": 0.07},
+    "fixed": {"c1": 1e-3, "c2": 4.0, "c3": 100.0},
+    "loads": [[0.1, 0.1], [0.1, 0.2], [0.2, 0.3]],  # (N_x, N_p) of each scene
+    "noise": 0.01, "start_factor": 2.0, "bound_factor": 10.0, "seed": 0, "gtol": 1e-10,
+}
+
+
+def recovery_builder(l: int, m: int, n: int, length: float, radius: float, fixed: Mapping, loads) -> Callable:
+    """``params -> Model``: an axisymmetric bundle, ``Bending(b_int, b_ext)``,
+    ``Springs(k)``, ``NonOverlap(c1, c2)``, clamped + pinned (``c3``), one scene
+    per ``(N_x, N_p)`` of ``loads`` (axial load and radial pinch). A name of
+    ``params`` overrides the same name of ``fixed``."""
+    from .boundary import Clamped, Pinned
+    from .energy import AxialLoad, Bending, NonOverlap, RadialPinchLoad, Springs
+    from .lattice import AxisymmetricLattice
+
+    ld = torch.as_tensor(loads, dtype=torch.float64).reshape(-1, 2)
+
+    def build(p):
+        c = {**fixed, **p}
+        lat = AxisymmetricLattice(l, m, n, length, radius=radius)
+        return Model(lat, [Bending(c["b_int"], c["b_ext"]), Springs(c["k"]), NonOverlap(c["c1"], c["c2"]),
+                           AxialLoad(ld[:, 0]), RadialPinchLoad(ld[:, 1])], [Clamped(c["c3"]), Pinned(c["c3"])])
+
+    return build
+
+
+def recover_material(outdir=None, **params) -> dict:
+    """Synthetic recovery: node positions of the bundle of
+    :func:`recovery_builder` under ``loads`` at the ``truth`` parameters,
+    with Gaussian noise of ``noise × radius`` on every free node coordinate,
+    fitted by :func:`fit` from ``start_factor × truth`` (bounds
+    ``truth / bound_factor .. truth × bound_factor``). Returns the record
+    (fitted values, errors against the truth, standard errors, the error in
+    standard errors, history); with ``outdir``, writes
+    ``recover_material.json`` and ``recover_material.png``."""
+    unknown = sorted(set(params) - set(RECOVERY_DEFAULTS))
+    if unknown:
+        raise ValueError(f"params: unknown key(s) {unknown}; recover_material takes {sorted(RECOVERY_DEFAULTS)}")
+    p = {**RECOVERY_DEFAULTS, **params}
+    truth = {k: float(v) for k, v in dict(p["truth"]).items()}
+    fixed = {k: float(v) for k, v in dict(p["fixed"]).items()}
+    build = recovery_builder(int(p["l"]), int(p["m"]), int(p["n"]), float(p["length"]), float(p["radius"]), fixed,
+                             p["loads"])
+    t0 = time.perf_counter()
+    true_model = build({k: torch.tensor(v, dtype=torch.float64) for k, v in truth.items()})
+    S = true_model.batch_size()
+    from .solve import minimize
+
+    res = minimize(true_model, true_model.initial_state([int(p["seed"])] * S), method="scipy", gtol=1e-8,
+                   max_iter=20000)
+    q_true, rms = refine(true_model, res.q, steps=6, gtol=float(p["gtol"]))
+    x_true = true_model.positions(q_true)[..., 1:, :].detach()  # nodes 1..n (node 0 is fixed)
+    gen = torch.Generator().manual_seed(int(p["seed"]))
+    sigma = float(p["noise"]) * float(p["radius"])
+    target = x_true + sigma * torch.randn(x_true.shape, dtype=torch.float64, generator=gen)
+    obs = Observation(target, measure=lambda model, q: model.positions(q)[..., 1:, :])
+    start = {k: float(p["start_factor"]) * v for k, v in truth.items()}
+    bf = float(p["bound_factor"])
+    bounds = {k: (v / bf, v * bf) for k, v in truth.items()}
+    # the first solve starts from the seeded random state, as the truth's did (not from the truth's minimum)
+    result = fit(build, obs, start, bounds, gtol=float(p["gtol"]), seed=int(p["seed"]))
+    deform = float((x_true - true_model.lattice.reference_positions()[..., 1:, :]).norm(dim=-1).max())
+    rec = {
+        "params": {k: v for k, v in p.items()}, "sigma": sigma, "max_displacement": deform,
+        "grad_rms_truth": float(rms.max()), "start": start, "truth": truth, "fitted": result.params,
+        "stderr": result.stderr,
+        "rel_error": {k: (result.params[k] - truth[k]) / truth[k] for k in truth},
+        "error_in_stderr": {k: (result.params[k] - truth[k]) / result.stderr[k] for k in truth},
+        "residual_rms": result.residual_rms, "misfit": result.misfit, "success": result.success,
+        "message": result.message, "iterations": result.iterations, "evaluations": result.evaluations,
+        "correlation": (result.covariance / np.sqrt(np.outer(np.diag(result.covariance),
+                                                              np.diag(result.covariance)))).tolist(),
+        "history": result.history, "wall_time": time.perf_counter() - t0,
+    }
+    if outdir is not None:
+        import json
+        from pathlib import Path
+
+        outdir = Path(outdir)
+        outdir.mkdir(parents=True, exist_ok=True)
+        (outdir / "recover_material.json").write_text(json.dumps(rec, indent=2, default=float))
+        recovery_figure(rec, target, true_model.positions(result.q)[..., 1:, :].detach(), x_true,
+                        outdir / "recover_material.png")
+    return rec
+
+
+def recovery_figure(rec: dict, target: torch.Tensor, fitted_x: torch.Tensor, true_x: torch.Tensor, path) -> None:
+    """Three panels: fitted / truth with ±1 standard error per parameter; the
+    misfit over the evaluations; the radial distance of the boundary nodes
+    along the bundle (observed, truth, fitted), one line per load."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(13, 4), layout="constrained")
+    ax = fig.subplots(1, 3)
+    names = list(rec["truth"])
+    ratio = [rec["fitted"][k] / rec["truth"][k] for k in names]
+    err = [rec["stderr"][k] / rec["truth"][k] for k in names]
+    ax[0].errorbar(range(len(names)), ratio, yerr=err, fmt="o", capsize=4, label="fitted ± 1 s.e.")
+    ax[0].plot(range(len(names)), [rec["start"][k] / rec["truth"][k] for k in names], "x", color="0.5",
+               label="start")
+    ax[0].axhline(1.0, color="k", lw=0.8)
+    ax[0].set_xticks(range(len(names)), names)
+    ax[0].set_ylabel("value / truth")
+    ax[0].set_title(f"recovered parameters (noise {rec['sigma']:g})")
+    ax[0].legend()
+    ax[1].semilogy([h["misfit"] for h in rec["history"]], ".-")
+    ax[1].set_xlabel("evaluation (equilibria re-solved)")
+    ax[1].set_ylabel("misfit ½|r|²")
+    ax[1].set_title(f"L-BFGS-B: {rec['iterations']} iterations, {rec['evaluations']} evaluations")
+    rho = lambda x: x[..., 1:].norm(dim=-1)  # noqa: E731  distance from the axis (0, 0)
+    k = np.arange(1, true_x.shape[-2] + 1)
+    fb = true_x.shape[1] - int(rec["params"]["m"])  # the first filament of the outer ring (the sheath)
+    for s in range(true_x.shape[0]):
+        line, = ax[2].plot(k, rho(true_x[s, fb]).numpy(), "-", lw=1, label=f"truth, load {s + 1}")
+        ax[2].plot(k, rho(target[s, fb]).numpy(), "o", ms=3, color=line.get_color())
+        ax[2].plot(k, rho(fitted_x[s, fb]).numpy(), "--", color=line.get_color())
+    ax[2].set_xlabel("node k")
+    ax[2].set_ylabel("distance from the axis, one sheath filament")
+    ax[2].set_title("observed (dots), truth (solid), fitted (dashed)")
+    ax[2].legend(fontsize=7)
+    fig.savefig(path, dpi=120)
+
+
+def recover_material_job(cfg, outdir) -> dict:
+    """The CLI job (``experiment=fit/recover_material``): ``cfg.params`` are
+    :data:`RECOVERY_DEFAULTS` overrides; writes the JSON and figure into
+    ``outdir`` and returns the summary record (without the history)."""
+    from omegaconf import OmegaConf
+
+    given = cfg.get("params") or {}
+    given = OmegaConf.to_container(given, resolve=True) if not isinstance(given, dict) else dict(given)
+    rec = recover_material(outdir, **given)
+    return {k: v for k, v in rec.items() if k not in ("history", "params")}
+
+
+__all__ = ["fit", "FitResult", "Observation", "recover_material", "recovery_builder", "RECOVERY_DEFAULTS"]

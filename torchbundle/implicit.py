@@ -342,15 +342,17 @@ class HessianSolver:
         self._check_indefinite(lam, tol, "lowest eigenvalue (Lanczos)")
         self._check_singular(lam, tol)
 
-    def solve(self, rhs: torch.Tensor) -> torch.Tensor:
-        """``H⁻¹ rhs`` for rhs shaped like ``q``."""
+    def solve(self, rhs: torch.Tensor, check_null: bool = True) -> torch.Tensor:
+        """``H⁻¹ rhs`` for rhs shaped like ``q`` (with ``nullspace="project"``,
+        on the complement of the flat directions; ``check_null`` refuses a
+        right-hand side with a component along them above ``null_rtol``)."""
         b = rhs.detach().to(self.q.dtype)
         b = b[None] if self.single else b
         if self.method == "dense" and self._L is not None:
             x = torch.cholesky_solve(b.reshape(self.S, self.N, 1), self._L).reshape(self.q.shape)
         elif self.method == "dense":
             c = (self._V.transpose(-1, -2) @ b.reshape(self.S, self.N, 1))[..., 0]  # (S, N)
-            if bool(self._flat.any()):
+            if check_null and bool(self._flat.any()):
                 along = torch.where(self._flat, c, torch.zeros_like(c)).norm(dim=-1)
                 bn = b.reshape(self.S, -1).norm(dim=-1)
                 bad = [s for s in range(self.S) if float(along[s]) > self.null_rtol * float(bn[s])]
@@ -557,9 +559,15 @@ def refine(model: Model, q: torch.Tensor, *, steps: int = 3, gtol: float = 1e-13
     ``(q, grad_rms)``. For a tight equilibrium before :func:`attach` (the
     derivative's error follows the residual gradient) where L-BFGS stops
     short (SciPy's relative-reduction test); a full step, no line search:
-    start from a converged solve."""
+    start from a converged solve. With ``nullspace="project"`` the default
+    ``eig_rtol`` is 1e-6: near a minimum on a symmetry orbit the flat
+    direction's eigenvalue is of the order of the gradient, of either sign."""
     if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
         raise ValueError(f"steps must be an integer >= 0, got {steps!r}")
+    if solver_kwargs.get("nullspace") == "project":
+        # away from the minimum the flat direction's eigenvalue is O(|g|), of either sign:
+        # a looser threshold keeps it flat during the steps (attach then checks at the end)
+        solver_kwargs.setdefault("eig_rtol", 1e-6)
     m = detached(model)
     q = m.check_state(q).detach().clone()
     rms = None
@@ -568,5 +576,5 @@ def refine(model: Model, q: torch.Tensor, *, steps: int = 3, gtol: float = 1e-13
         rms = torch.sqrt((g * g).mean(dim=(-1, -2, -3)))
         if bool((rms <= gtol).all()) or i == steps:
             break
-        q = q - HessianSolver(m, q, **solver_kwargs).solve(g)
+        q = q - HessianSolver(m, q, **solver_kwargs).solve(g, check_null=False)
     return q, rms

@@ -286,3 +286,12 @@ def phase_diagram_asm(cfg, outdir: Path) -> dict:
 
 
 __all__ = ["elastica_shortening", "column_builder", "euler_validation", "breakthrough_np02", "phase_diagram_asm"]
+
+
+# -- fitting (issue 15) ---------------------------------------------------------
+def recover_material(cfg, outdir: Path) -> dict:
+    """``experiment=fit/recover_material``: the study is
+    :func:`torchbundle.fit.recover_material` (params: its ``RECOVERY_DEFAULTS``)."""
+    from ..fit import recover_material_job
+
+    return recover_material_job(cfg, outdir)
