@@ -34,11 +34,15 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Mapping, Sequence
 
+import logging
+
 import numpy as np
 import torch
 
 from .implicit import HessianSolver, NotAMinimumError, attach, detached, jacobian, refine
 from .model import Model
+
+log = logging.getLogger("torchbundle")
 
 
 @dataclass
@@ -145,6 +149,7 @@ def _residuals(model: Model, q: torch.Tensor, obs: list[Observation]) -> torch.T
 def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, float],
         bounds: Mapping[str, tuple] | None = None, *, q0: torch.Tensor | None = None, seed: int = 0,
         gtol: float = 1e-10, solve_kwargs: dict | None = None, newton_steps: int = 3, warm_newton: bool = True,
+        escapes: int = 3, log: bool | Sequence[str] = False,
         implicit_kwargs: dict | None = None, ftol: float = 1e-15, pgtol: float = 1e-12, max_iter: int = 200,
         residual_variance: str | float = "estimate", callback: Callable | None = None) -> FitResult:
     """Fit the parameters of ``build`` to observed equilibria (module docstring).
@@ -169,6 +174,11 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
         warm_newton: first try Newton steps from the last equilibrium (each
             certified a minimum); fall back to ``tb.minimize`` from it, then
             from the first start, when they fail.
+        escapes: a solve that ends at a saddle is pushed along the negative
+            mode (5% of its largest angle) and re-solved, up to this many times.
+        log: optimise these parameters (``True``: all) by their logarithm,
+            ``log(p / p0)``: a multiplicative step for stiffnesses that span
+            decades; their bounds must be positive.
         implicit_kwargs: arguments to :func:`~torchbundle.implicit.attach`
             (``method``, ``nullspace``...).
         ftol, pgtol, max_iter: L-BFGS-B's options, on the misfit scaled by its
@@ -201,6 +211,20 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
     if unknown:
         raise ValueError(f"bounds: unknown parameter(s) {unknown}; the parameters are {names}")
     scale = np.where(p0 != 0, np.abs(p0), 1.0)
+    if isinstance(log, bool):
+        logs = np.array([log] * len(names))
+    else:
+        bad = sorted(set(log) - set(names))
+        if bad:
+            raise ValueError(f"log: unknown parameter(s) {bad}; the parameters are {names}")
+        logs = np.array([k in set(log) for k in names])
+    for j, k in enumerate(names):
+        if logs[j] and not p0[j] > 0:
+            raise ValueError(f"log: params0[{k!r}] = {p0[j]} must be > 0 to be optimised by its logarithm")
+
+    def to_p(x):
+        return np.where(logs, p0 * np.exp(np.where(logs, x, 0.0)), x * scale)
+
     sb = []
     for j, k in enumerate(names):
         lo, hi = bounds.get(k, (None, None))
@@ -208,7 +232,12 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
             raise ValueError(f"bounds[{k!r}] must have lo < hi, got ({lo}, {hi})")
         if (lo is not None and p0[j] < lo) or (hi is not None and p0[j] > hi):
             raise ValueError(f"params0[{k!r}] = {p0[j]} is outside its bounds ({lo}, {hi})")
-        sb.append((None if lo is None else lo / scale[j], None if hi is None else hi / scale[j]))
+        if logs[j]:
+            if lo is not None and not lo > 0:
+                raise ValueError(f"bounds[{k!r}]: a parameter optimised by its logarithm needs lo > 0, got {lo}")
+            sb.append((None if lo is None else math.log(lo / p0[j]), None if hi is None else math.log(hi / p0[j])))
+        else:
+            sb.append((None if lo is None else lo / scale[j], None if hi is None else hi / scale[j]))
     if not (residual_variance == "estimate" or (isinstance(residual_variance, (int, float))
                                                 and not isinstance(residual_variance, bool)
                                                 and residual_variance > 0)):
@@ -223,8 +252,8 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
     state = {"q": q0, "f0": None, "history": [], "last": None}
 
     def params_of(x):
-        return {k: torch.tensor(float(x[j] * scale[j]), dtype=torch.float64, requires_grad=True)
-                for j, k in enumerate(names)}
+        pv = to_p(x)
+        return {k: torch.tensor(float(pv[j]), dtype=torch.float64, requires_grad=True) for j, k in enumerate(names)}
 
     def equilibrium(p):
         model = build(p)
@@ -245,10 +274,23 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
                 pass
         for attempt, start in enumerate(starts):
             res = minimize(plain, start, **solve_kwargs)
+            qs = res.q
             try:
-                q, rms = refine(plain, res.q, steps=newton_steps, gtol=gtol, **solver_kwargs)
+                for escape in range(escapes + 1):
+                    try:
+                        q, rms = refine(plain, qs, steps=newton_steps, gtol=gtol, **solver_kwargs)
+                        break
+                    except NotAMinimumError as exc:
+                        # L-BFGS stopped at a saddle: push along the negative mode and re-solve
+                        if exc.mode is None or escape == escapes:
+                            raise
+                        lam = exc.min_eigenvalue.reshape(-1)
+                        mode = exc.mode.reshape((-1,) + tuple(qs.shape[-3:]))
+                        mode = mode / mode.abs().amax(dim=(-1, -2, -3), keepdim=True)
+                        push = 0.05 * (lam < 0).to(mode.dtype)[:, None, None, None] * mode
+                        res = minimize(plain, qs + push.reshape(qs.shape), **solve_kwargs)
+                        qs = res.q
             except NotAMinimumError as exc:
-                # the warm start led to a saddle (the shape changed branch): once more from the first start
                 if attempt + 1 < len(starts):
                     continue
                 raise RuntimeError(f"fit: the equilibrium at params {values} is not a minimum ({exc})") from exc
@@ -276,16 +318,18 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
         f = float(phi.detach())
         if state["f0"] is None:
             state["f0"] = f if f > 0 else 1.0
-        entry = {"params": {k: float(x[j] * scale[j]) for j, k in enumerate(names)}, "misfit": f,
+        pv = to_p(x)
+        entry = {"params": {k: float(pv[j]) for j, k in enumerate(names)}, "misfit": f,
                  "gradient": dict(zip(names, g.tolist())), "inner_iterations": its,
                  "seconds": time.perf_counter() - ts}
         state["history"].append(entry)
         state["last"] = (x.copy(), model, q, p)
         if callback is not None:
             callback(entry)
-        return f / state["f0"], g * scale / state["f0"]
+        return f / state["f0"], g * np.where(logs, pv, scale) / state["f0"]
 
-    opt = scipy.optimize.minimize(fun, p0 / scale, jac=True, method="L-BFGS-B", bounds=sb,
+    x0 = np.where(logs, 0.0, p0 / scale)
+    opt = scipy.optimize.minimize(fun, x0, jac=True, method="L-BFGS-B", bounds=sb,
                                   options={"maxiter": max_iter, "ftol": ftol, "gtol": pgtol, "maxcor": 20})
     x = opt.x
     last = state["last"]
@@ -314,7 +358,8 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
     s2 = float(r @ r) / max(M - P, 1) if residual_variance == "estimate" else float(residual_variance)
     cov = s2 * np.linalg.pinv(J.T @ J)
     se = np.sqrt(np.clip(np.diag(cov), 0, None))
-    fitted = {k: float(x[j] * scale[j]) for j, k in enumerate(names)}
+    pv = to_p(x)
+    fitted = {k: float(pv[j]) for j, k in enumerate(names)}
     return FitResult(params=fitted, stderr=dict(zip(names, se.tolist())), covariance=cov, names=names,
                      misfit=0.5 * float(r @ r), residual_rms=float(np.sqrt((r @ r) / M)), jacobian=J, q=q.detach(),
                      success=bool(opt.success), message=str(opt.message), iterations=int(opt.nit),
@@ -385,7 +430,9 @@ def recover_material(outdir=None, **params) -> dict:
     bf = float(p["bound_factor"])
     bounds = {k: (v / bf, v * bf) for k, v in truth.items()}
     # the first solve starts from the seeded random state, as the truth's did (not from the truth's minimum)
-    result = fit(build, obs, start, bounds, gtol=float(p["gtol"]), seed=int(p["seed"]))
+    result = fit(build, obs, start, bounds, gtol=float(p["gtol"]), seed=int(p["seed"]), log=True,
+                 callback=lambda e: log.info("fit evaluation: misfit %.6g params %s (%.1f s)", e["misfit"],
+                                             e["params"], e["seconds"]))
     deform = float((x_true - true_model.lattice.reference_positions()[..., 1:, :]).norm(dim=-1).max())
     rec = {
         "params": {k: v for k, v in p.items()}, "sigma": sigma, "max_displacement": deform,

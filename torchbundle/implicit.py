@@ -68,9 +68,10 @@ class NotAMinimumError(ValueError):
     implicit function theorem gives no derivative. ``min_eigenvalue`` holds
     the lowest eigenvalue (or its estimate) of each scene where known."""
 
-    def __init__(self, message: str, min_eigenvalue=None):
+    def __init__(self, message: str, min_eigenvalue=None, mode=None):
         super().__init__(message)
         self.min_eigenvalue = min_eigenvalue
+        self.mode = mode  # the lowest eigenvector, shaped like q, where the dense path computed it
 
 
 # -- the buffers that carry gradients ------------------------------------------
@@ -120,7 +121,8 @@ class HessianSolver:
             degenerate by a symmetry (a buckled single filament turns freely
             about its axis) and a differentiated quantity invariant under it
             (the end shortening, the energy); a right-hand side with a
-            component above ``null_rtol`` along the flat directions is refused.
+            component above ``null_rtol`` along the flat directions is refused
+            (unless its norm is below 1e-9: the energy's own ``∂E/∂q = g ≈ 0``).
         null_rtol: see ``nullspace``.
 
     Raises:
@@ -143,6 +145,8 @@ class HessianSolver:
         if nullspace not in ("refuse", "project"):
             raise ValueError(f"nullspace must be 'refuse' or 'project', got {nullspace!r}")
         self.nullspace, self.null_rtol = nullspace, float(null_rtol)
+        # a right-hand side this small is noise (e.g. the energy's, dE/dq = g ≈ 0 at q*): not checked
+        self.null_atol = 1e-9
         self.model = detached(model)
         q = self.model.check_state(q).detach()
         if q.ndim not in (3, 4):
@@ -218,7 +222,8 @@ class HessianSolver:
         if bool((info != 0).any()) or self.nullspace == "project":
             w, V = torch.linalg.eigh(H)
             self.min_eigenvalue = w[:, 0]
-            self._check_indefinite(w[:, 0], tol)
+            mode = V[..., 0].reshape(self.q.shape)
+            self._check_indefinite(w[:, 0], tol, mode=mode[0] if self.single else mode)
             flat = w <= tol[:, None]
             if bool(flat.any()):
                 self._check_singular(w[:, 0], tol)  # refuses unless nullspace="project"
@@ -241,14 +246,14 @@ class HessianSolver:
         self.min_eigenvalue = lam
         self._check_singular(lam, tol)
 
-    def _check_indefinite(self, lam, tol, how="lowest eigenvalue"):
+    def _check_indefinite(self, lam, tol, how="lowest eigenvalue", mode=None):
         bad = [s for s in range(self.S) if float(lam[s]) < -float(tol[s])]
         if bad:
             raise NotAMinimumError(
                 f"q is not a minimum: the Hessian is indefinite in scene(s) {bad} ({how} "
                 f"{', '.join(f'{float(lam[s]):.4g}' for s in bad)}): a saddle or a maximum, e.g. a straight "
                 f"column above its critical load. Solve to a stable minimum first (tb.stability.lowest_eigenvalues "
-                f"tells), or perturb the state along the negative mode and re-solve", lam)
+                f"tells), or perturb the state along the negative mode and re-solve", lam, mode)
 
     def _check_singular(self, lam, tol):
         bad = [s for s in range(self.S) if not float(lam[s]) > float(tol[s])]
@@ -355,7 +360,8 @@ class HessianSolver:
             if check_null and bool(self._flat.any()):
                 along = torch.where(self._flat, c, torch.zeros_like(c)).norm(dim=-1)
                 bn = b.reshape(self.S, -1).norm(dim=-1)
-                bad = [s for s in range(self.S) if float(along[s]) > self.null_rtol * float(bn[s])]
+                bad = [s for s in range(self.S)
+                       if float(along[s]) > self.null_rtol * float(bn[s]) and float(bn[s]) > self.null_atol]
                 if bad:
                     raise NotAMinimumError(
                         f"the differentiated quantity changes along the Hessian's flat direction in scene(s) {bad} "
