@@ -288,3 +288,28 @@ def test_fit_bad_input():
         tb.fit(build, target, {"b": 0.01}, residual_variance=-1)
     with pytest.raises(ValueError, match=r"observations\[0\]: the measure has shape"):
         tb.fit(build, target, {"b": 0.01})
+
+
+@pytest.mark.slow
+def test_recover_material_job_tiny(tmp_path):
+    import json
+
+    from hydra import compose, initialize_config_dir
+
+    from torchbundle import cli
+
+    with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
+        cfg = compose(config_name="config", overrides=[
+            "experiment=fit/recover_material", f"outdir={tmp_path}", "params.l=1", "params.m=3", "params.n=3",
+            "params.length=2.0", "params.loads=[[0.0,0.05],[0.0,0.1]]", "params.noise=0.0",
+            "params.truth={b_int: 0.01, b_ext: 0.1, k: 0.07}"])
+    s = cli.run(cfg)
+    rec = json.loads((tmp_path / "recover_material.json").read_text())
+    assert rec["fitted"].keys() == {"b_int", "b_ext", "k"} and s["success"] in (True, False)
+    # noiseless, one ring: b_int never enters (every filament is the sheath), the others are recovered
+    assert abs(rec["rel_error"]["b_ext"]) < 1e-5 and abs(rec["rel_error"]["k"]) < 1e-5
+    assert rec["stderr"]["b_int"] == float("inf") and rec["fitted"]["b_int"] == 0.02  # not determined: left
+    assert (tmp_path / "recover_material.png").stat().st_size > 1000
+    with pytest.raises(ValueError, match=r"params: unknown key\(s\) \['bogus'\]"):
+        from torchbundle.fit import recover_material
+        recover_material(None, bogus=1)

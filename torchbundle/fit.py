@@ -66,7 +66,8 @@ class FitResult:
     """The outcome of :func:`fit`.
 
     params: fitted values, name -> float. stderr: their standard errors
-    (Gauss–Newton), name -> float. covariance: (P, P) in the order of
+    (Gauss–Newton), name -> float; ``inf`` for a parameter the data do not
+    determine (its column of J is zero or dependent on others). covariance: (P, P) in the order of
     ``names``. misfit: ``Φ`` at the optimum. residual_rms: RMS of the
     weighted residuals. jacobian: (M, P), ``∂r/∂p``. q: the equilibria at the
     optimum. history: one dict per evaluation (params, misfit, gradient,
@@ -149,7 +150,7 @@ def _residuals(model: Model, q: torch.Tensor, obs: list[Observation]) -> torch.T
 def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, float],
         bounds: Mapping[str, tuple] | None = None, *, q0: torch.Tensor | None = None, seed: int = 0,
         gtol: float = 1e-10, solve_kwargs: dict | None = None, newton_steps: int = 3, warm_newton: bool = True,
-        escapes: int = 3, log: bool | Sequence[str] = False,
+        escapes: int = 3, substeps: int = 3, log: bool | Sequence[str] = False,
         implicit_kwargs: dict | None = None, ftol: float = 1e-15, pgtol: float = 1e-12, max_iter: int = 200,
         residual_variance: str | float = "estimate", callback: Callable | None = None) -> FitResult:
     """Fit the parameters of ``build`` to observed equilibria (module docstring).
@@ -174,6 +175,10 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
         warm_newton: first try Newton steps from the last equilibrium (each
             certified a minimum); fall back to ``tb.minimize`` from it, then
             from the first start, when they fail.
+        substeps: where Newton from the last equilibrium fails, Newton along
+            the segment from the last parameters in 2, 4, ... ``2**substeps``
+            steps (a homotopy on the last equilibrium's branch) before
+            ``tb.minimize``.
         escapes: a solve that ends at a saddle is pushed along the negative
             mode (5% of its largest angle) and re-solved, up to this many times.
         log: optimise these parameters (``True``: all) by their logarithm,
@@ -249,11 +254,40 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
     from .solve import minimize
 
     t0 = time.perf_counter()
-    state = {"q": q0, "f0": None, "history": [], "last": None}
+    state = {"q": None, "p": None, "f0": None, "history": [], "last": None}
 
     def params_of(x):
         pv = to_p(x)
         return {k: torch.tensor(float(pv[j]), dtype=torch.float64, requires_grad=True) for j, k in enumerate(names)}
+
+    def newton(m, q):
+        try:
+            q, rms = refine(m, q, steps=newton_steps + 3, gtol=gtol, **solver_kwargs)
+        except (NotAMinimumError, RuntimeError, torch.linalg.LinAlgError):
+            return None
+        return q if bool((rms <= 10 * gtol).all()) and bool(torch.isfinite(q).all()) else None
+
+    def continue_newton(plain, p):
+        """Newton from the last equilibrium; where that fails, along the segment
+        from the last parameters in up to 2**substeps steps (a homotopy that
+        stays on the branch of the last equilibrium), each certified."""
+        q = newton(plain, state["q"])
+        if q is not None or substeps == 0:
+            return q
+        old = state["p"]
+        new = {k: float(v.detach()) for k, v in p.items()}
+        for level in range(1, substeps + 1):
+            steps = 2 ** level
+            qk = state["q"]
+            for i in range(1, steps + 1):
+                t = i / steps
+                mid = {k: torch.tensor(old[k] + t * (new[k] - old[k]), dtype=torch.float64) for k in new}
+                qk = newton(plain if i == steps else detached(build(mid)), qk)
+                if qk is None:
+                    break
+            if qk is not None:
+                return qk
+        return None
 
     def equilibrium(p):
         model = build(p)
@@ -265,13 +299,9 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
         starts = [fresh] if state["q"] is None else [state["q"], fresh]
         values = {k: float(v.detach()) for k, v in p.items()}
         if state["q"] is not None and warm_newton:
-            # Newton from the last equilibrium: quadratic, and certified at every step
-            try:
-                q, rms = refine(plain, state["q"], steps=newton_steps + 3, gtol=gtol, **solver_kwargs)
-                if bool((rms <= 10 * gtol).all()) and bool(torch.isfinite(q).all()):
-                    return model, q, 0
-            except (NotAMinimumError, RuntimeError):
-                pass
+            q = continue_newton(plain, p)
+            if q is not None:
+                return model, q, 0
         for attempt, start in enumerate(starts):
             res = minimize(plain, start, **solve_kwargs)
             qs = res.q
@@ -308,6 +338,7 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
         p = params_of(x)
         model, q, its = equilibrium(p)
         state["q"] = q
+        state["p"] = {k: float(v.detach()) for k, v in p.items()}
         qa = attach(model, q, **implicit_kwargs)
         r = _residuals(model, qa, obs)
         phi = 0.5 * (r * r).sum()
@@ -358,6 +389,15 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
     s2 = float(r @ r) / max(M - P, 1) if residual_variance == "estimate" else float(residual_variance)
     cov = s2 * np.linalg.pinv(J.T @ J)
     se = np.sqrt(np.clip(np.diag(cov), 0, None))
+    # a parameter the data do not determine (a zero or dependent column of J) has no finite standard error
+    _, sv, Vt = np.linalg.svd(J, full_matrices=True)
+    sv = np.concatenate([sv, np.zeros(P - len(sv))]) if len(sv) < P else sv
+    null = sv <= 1e-10 * (sv.max() if sv.size and sv.max() > 0 else 1.0)
+    if null.any():
+        undetermined = (np.abs(Vt[null]) > 1e-8).any(axis=0)
+        se = np.where(undetermined, np.inf, se)
+        cov[undetermined, :] = np.inf
+        cov[:, undetermined] = np.inf
     pv = to_p(x)
     fitted = {k: float(pv[j]) for j, k in enumerate(names)}
     return FitResult(params=fitted, stderr=dict(zip(names, se.tolist())), covariance=cov, names=names,
@@ -368,10 +408,11 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
 
 # -- the recovery study (experiment=fit/recover_material) ---------------------------
 RECOVERY_DEFAULTS = {
-    "l": 2, "m": 4, "n": 6, "length": 1.0, "radius": 1.0,
+    "l": 2, "m": 4, "n": 8, "length": 4.0, "radius": 1.0,
     "truth": {"b_int": 0.01, "b_ext": 0.1, "k": 0.07},
     "fixed": {"c1": 1e-3, "c2": 4.0, "c3": 100.0},
-    "loads": [[0.1, 0.1], [0.1, 0.2], [0.2, 0.3]],  # (N_x, N_p) of each scene
+    # (N_x, N_p) of each scene: node displacements up to 0.11, 0.23, 0.39 (11-39x the noise)
+    "loads": [[0.0, 0.05], [0.0, 0.1], [0.05, 0.15]],
     "noise": 0.01, "start_factor": 2.0, "bound_factor": 10.0, "seed": 0, "gtol": 1e-10,
 }
 

@@ -7,7 +7,8 @@ Two scenes:
 
 * a single pinned filament above its Euler load (B, N_x): end shortening and
   total energy; plus dΔ/dP and dΔ/dB against the elastica's exact ones
-  (at the discrete model's own P_cr, so only the shape's O(1/n²) error remains).
+  (at the discrete model's own P_cr, so only the shape's O(1/n²) error
+  remains), at n = 32 and n = 64.
   A buckled filament turns freely about its axis: its Hessian is singular
   there, and the implicit solve projects out that flat direction
   (``nullspace="project"``; both quantities are invariant under it);
@@ -63,7 +64,8 @@ def elastica_slope(ratio: float) -> tuple[float, float]:
     return 2 * (1 - E / K), dshort / drho
 
 
-def filament(n: int = 32, L: float = 1.0, B0: float = 1.0, ratio: float = 1.3, c3: float = 1e4) -> dict:
+def filament(n: int = 32, L: float = 1.0, B0: float = 1.0, ratio: float = 1.3, c3: float = 1e4,
+             fd_check: bool = True) -> dict:
     def build(B, P):
         return tb.Model(tb.CartesianLattice(1, 1, n, L), [tb.Bending(B, B), tb.AxialLoad(P)], tb.Pinned(c3))
 
@@ -86,6 +88,9 @@ def filament(n: int = 32, L: float = 1.0, B0: float = 1.0, ratio: float = 1.3, c
     for qn, val in vals.items():
         grads = torch.autograd.grad(val, list(ps.values()), retain_graph=True)
         for (pn, p), g in zip(ps.items(), grads):
+            if not fd_check:
+                rows.append({"quantity": qn, "param": pn, "implicit": float(g), "fd": None, "rel_err": None})
+                continue
             h = H_REL * abs(base[pn])
             out = []
             for sgn in (1, -1):
@@ -106,7 +111,7 @@ def filament(n: int = 32, L: float = 1.0, B0: float = 1.0, ratio: float = 1.3, c
     return {"scene": f"single pinned filament n={n}, L={L}, B={B0}, Pinned({c3:g}), N_x = {ratio} P_cr_n "
                      f"(P_cr_n = {pcr_n:.10g})",
             "grad_rms_base": rms0, "rows": rows, "worst_rel_err_vs_fd": worst,
-            "elastica": {"shortening_model": float(vals["end_shortening"]), "shortening_exact": short,
+            "elastica": {"n": n, "shortening_model": float(vals["end_shortening"].detach()), "shortening_exact": short,
                          "dshort_dP_implicit": d_dP, "dshort_dP_exact": exact_dP,
                          "dshort_dP_rel_err": abs(d_dP - exact_dP) / abs(exact_dP),
                          "dshort_dB_implicit": d_dB, "dshort_dB_exact": exact_dB,
@@ -163,8 +168,10 @@ def bundle() -> dict:
 
 
 def table(rows) -> str:
-    out = [f"| quantity | param | implicit | central FD | rel. error |", "|---|---|---|---|---|"]
+    out = ["| quantity | param | implicit | central FD | rel. error |", "|---|---|---|---|---|"]
     for r in rows:
+        if r["fd"] is None:
+            continue
         out.append(f"| {r['quantity']} | {r['param']} | {r['implicit']:.10g} | {r['fd']:.10g} | {r['rel_err']:.1e} |")
     return "\n".join(out)
 
@@ -175,18 +182,19 @@ def main(argv=None):
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     t0 = time.perf_counter()
-    record = {"h_rel": H_REL, "newton_gtol": GTOL, "filament": filament(), "bundle": bundle()}
+    record = {"h_rel": H_REL, "newton_gtol": GTOL, "filament": filament(), "bundle": bundle(),
+              "elastica_n64": filament(n=64, fd_check=False)["elastica"]}
     record["seconds"] = time.perf_counter() - t0
     for key in ("filament", "bundle"):
         r = record[key]
         print(f"## {key}: {r['scene']}\nbase gradient RMS {r['grad_rms_base']:.2e}; worst relative error vs FD "
               f"{r['worst_rel_err_vs_fd']:.2e}\n")
         print(table(r["rows"]) + "\n")
-    e = record["filament"]["elastica"]
-    print(f"elastica: Δ/L model {e['shortening_model']:.8f} exact {e['shortening_exact']:.8f}; dΔ/dP implicit "
-          f"{e['dshort_dP_implicit']:.8g} exact {e['dshort_dP_exact']:.8g} (rel {e['dshort_dP_rel_err']:.2e}); "
-          f"dΔ/dB implicit {e['dshort_dB_implicit']:.8g} exact {e['dshort_dB_exact']:.8g} "
-          f"(rel {e['dshort_dB_rel_err']:.2e})")
+    for e in (record["filament"]["elastica"], record["elastica_n64"]):
+        print(f"elastica n={e['n']}: Δ/L model {e['shortening_model']:.8f} exact {e['shortening_exact']:.8f}; dΔ/dP implicit "
+              f"{e['dshort_dP_implicit']:.8g} exact {e['dshort_dP_exact']:.8g} (rel {e['dshort_dP_rel_err']:.2e}); "
+              f"dΔ/dB implicit {e['dshort_dB_implicit']:.8g} exact {e['dshort_dB_exact']:.8g} "
+              f"(rel {e['dshort_dB_rel_err']:.2e})")
     print(f"total {record['seconds']:.1f} s")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

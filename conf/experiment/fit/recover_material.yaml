@@ -16,12 +16,12 @@ job: torchbundle.analysis.jobs.recover_material
 params:
   l: 2
   m: 4
-  n: 6
-  length: 1.0
+  n: 8
+  length: 4.0
   radius: 1.0
   truth: {b_int: 0.01, b_ext: 0.1, k: 0.07}
   fixed: {c1: 1.0e-3, c2: 4.0, c3: 100.0}
-  loads: [[0.1, 0.1], [0.1, 0.2], [0.2, 0.3]]
+  loads: [[0.0, 0.05], [0.0, 0.1], [0.05, 0.15]]  # (N_x, N_p) per scene
   noise: 0.01
   start_factor: 2.0
   bound_factor: 10.0
