@@ -150,7 +150,7 @@ def _residuals(model: Model, q: torch.Tensor, obs: list[Observation]) -> torch.T
 def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, float],
         bounds: Mapping[str, tuple] | None = None, *, q0: torch.Tensor | None = None, seed: int = 0,
         gtol: float = 1e-10, solve_kwargs: dict | None = None, newton_steps: int = 3, warm_newton: bool = True,
-        escapes: int = 3, substeps: int = 3, log: bool | Sequence[str] = False,
+        escapes: int = 3, substeps: int = 3, log: bool | Sequence[str] = False, first_step: float = 0.1,
         implicit_kwargs: dict | None = None, ftol: float = 1e-15, pgtol: float = 1e-12, max_iter: int = 200,
         residual_variance: str | float = "estimate", callback: Callable | None = None) -> FitResult:
     """Fit the parameters of ``build`` to observed equilibria (module docstring).
@@ -181,6 +181,10 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
             ``tb.minimize``.
         escapes: a solve that ends at a saddle is pushed along the negative
             mode (5% of its largest angle) and re-solved, up to this many times.
+        first_step: L-BFGS-B's first step (unit length in its variables) is a
+            relative change of about this much in the parameters; later steps
+            follow the curvature it learns. A large first step can land on a
+            bound and stay there.
         log: optimise these parameters (``True``: all) by their logarithm,
             ``log(p / p0)``: a multiplicative step for stiffnesses that span
             decades; their bounds must be positive.
@@ -215,6 +219,8 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
     unknown = sorted(set(bounds) - set(names))
     if unknown:
         raise ValueError(f"bounds: unknown parameter(s) {unknown}; the parameters are {names}")
+    if isinstance(first_step, bool) or not isinstance(first_step, (int, float)) or not first_step > 0:
+        raise ValueError(f"first_step must be a positive number, got {first_step!r}")
     scale = np.where(p0 != 0, np.abs(p0), 1.0)
     if isinstance(log, bool):
         logs = np.array([log] * len(names))
@@ -227,8 +233,16 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
         if logs[j] and not p0[j] > 0:
             raise ValueError(f"log: params0[{k!r}] = {p0[j]} must be > 0 to be optimised by its logarithm")
 
+    # L-BFGS-B's first step has unit length in its variables: make that a relative change of
+    # first_step in the parameters (log: x = log(p/p0)/first_step; linear: x = p/(|p0| first_step))
+    fs = float(first_step)
+
     def to_p(x):
+        x = np.asarray(x) * fs
         return np.where(logs, p0 * np.exp(np.where(logs, x, 0.0)), x * scale)
+
+    def dp_dx(pv):
+        return np.where(logs, pv, scale) * fs
 
     sb = []
     for j, k in enumerate(names):
@@ -240,9 +254,11 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
         if logs[j]:
             if lo is not None and not lo > 0:
                 raise ValueError(f"bounds[{k!r}]: a parameter optimised by its logarithm needs lo > 0, got {lo}")
-            sb.append((None if lo is None else math.log(lo / p0[j]), None if hi is None else math.log(hi / p0[j])))
+            sb.append((None if lo is None else math.log(lo / p0[j]) / first_step,
+                       None if hi is None else math.log(hi / p0[j]) / first_step))
         else:
-            sb.append((None if lo is None else lo / scale[j], None if hi is None else hi / scale[j]))
+            sb.append((None if lo is None else lo / scale[j] / first_step,
+                       None if hi is None else hi / scale[j] / first_step))
     if not (residual_variance == "estimate" or (isinstance(residual_variance, (int, float))
                                                 and not isinstance(residual_variance, bool)
                                                 and residual_variance > 0)):
@@ -303,6 +319,9 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
             if q is not None:
                 return model, q, 0
         for attempt, start in enumerate(starts):
+            if state["q"] is not None:
+                log.info("fit: Newton from the last equilibrium failed at %s; %s from the %s start", values,
+                         solve_kwargs["method"], "last" if attempt == 0 and len(starts) == 2 else "first")
             res = minimize(plain, start, **solve_kwargs)
             qs = res.q
             try:
@@ -357,9 +376,9 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
         state["last"] = (x.copy(), model, q, p)
         if callback is not None:
             callback(entry)
-        return f / state["f0"], g * np.where(logs, pv, scale) / state["f0"]
+        return f / state["f0"], g * dp_dx(pv) / state["f0"]
 
-    x0 = np.where(logs, 0.0, p0 / scale)
+    x0 = np.where(logs, 0.0, p0 / scale / first_step)
     opt = scipy.optimize.minimize(fun, x0, jac=True, method="L-BFGS-B", bounds=sb,
                                   options={"maxiter": max_iter, "ftol": ftol, "gtol": pgtol, "maxcor": 20})
     x = opt.x
@@ -411,9 +430,9 @@ RECOVERY_DEFAULTS = {
     "l": 2, "m": 4, "n": 8, "length": 4.0, "radius": 1.0,
     "truth": {"b_int": 0.01, "b_ext": 0.1, "k": 0.07},
     "fixed": {"c1": 1e-3, "c2": 4.0, "c3": 100.0},
-    # (N_x, N_p) of each scene: node displacements up to 0.11, 0.23, 0.39 (11-39x the noise)
-    "loads": [[0.0, 0.05], [0.0, 0.1], [0.05, 0.15]],
-    "noise": 0.01, "start_factor": 2.0, "bound_factor": 10.0, "seed": 0, "gtol": 1e-10,
+    # (N_x, N_p) of each scene: radial pinches only (no buckling on the way)
+    "loads": [[0.0, 0.04], [0.0, 0.08], [0.0, 0.12]],
+    "noise": 0.01, "start_factor": 2.0, "bound_factor": 4.0, "seed": 0, "gtol": 1e-10,
 }
 
 

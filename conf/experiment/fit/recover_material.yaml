@@ -21,9 +21,9 @@ params:
   radius: 1.0
   truth: {b_int: 0.01, b_ext: 0.1, k: 0.07}
   fixed: {c1: 1.0e-3, c2: 4.0, c3: 100.0}
-  loads: [[0.0, 0.05], [0.0, 0.1], [0.05, 0.15]]  # (N_x, N_p) per scene
+  loads: [[0.0, 0.04], [0.0, 0.08], [0.0, 0.12]]  # (N_x, N_p) per scene: radial pinches
   noise: 0.01
   start_factor: 2.0
-  bound_factor: 10.0
+  bound_factor: 4.0
   seed: 0
   gtol: 1.0e-10
