@@ -286,6 +286,10 @@ def test_fit_bad_input():
         tb.fit(build, [{"values": target}], {"b": 0.01})
     with pytest.raises(ValueError, match="residual_variance must be 'estimate' or a positive number"):
         tb.fit(build, target, {"b": 0.01}, residual_variance=-1)
+    with pytest.raises(ValueError, match="first_step must be a positive number"):
+        tb.fit(build, target, {"b": 0.01}, first_step=0)
+    with pytest.raises(ValueError, match=r"log: params0\['b'\] = -0.01 must be > 0"):
+        tb.fit(build, target, {"b": -0.01}, log=True)
     with pytest.raises(ValueError, match=r"observations\[0\]: the measure has shape"):
         tb.fit(build, target, {"b": 0.01})
 

@@ -456,12 +456,23 @@ def recovery_builder(l: int, m: int, n: int, length: float, radius: float, fixed
     return build
 
 
+def angles_from_positions(x: torch.Tensor) -> torch.Tensor:
+    """Edge angles ``q`` (..., 2, F, n) whose tangents point along the edges
+    of node positions ``x`` (..., F, n+1, 3): ``θ = atan2(t_y, t_x)``,
+    ``φ = asin(t_z)``. A start for the solves on the branch of an observed
+    shape (the nodes need not be ``r`` apart: only directions are used)."""
+    d = x[..., 1:, :] - x[..., :-1, :]
+    t = d / torch.linalg.vector_norm(d, dim=-1, keepdim=True)
+    return torch.stack((torch.atan2(t[..., 1], t[..., 0]), torch.asin(t[..., 2].clamp(-1, 1))), dim=-3)
+
+
 def recover_material(outdir=None, **params) -> dict:
     """Synthetic recovery: node positions of the bundle of
     :func:`recovery_builder` under ``loads`` at the ``truth`` parameters,
     with Gaussian noise of ``noise × radius`` on every free node coordinate,
     fitted by :func:`fit` from ``start_factor × truth`` (bounds
-    ``truth / bound_factor .. truth × bound_factor``). Returns the record
+    ``truth / bound_factor .. truth × bound_factor``); its first solve starts
+    from the angles of the observed nodes. Returns the record
     (fitted values, errors against the truth, standard errors, the error in
     standard errors, history); with ``outdir``, writes
     ``recover_material.json`` and ``recover_material.png``."""
@@ -489,8 +500,11 @@ def recover_material(outdir=None, **params) -> dict:
     start = {k: float(p["start_factor"]) * v for k, v in truth.items()}
     bf = float(p["bound_factor"])
     bounds = {k: (v / bf, v * bf) for k, v in truth.items()}
-    # the first solve starts from the seeded random state, as the truth's did (not from the truth's minimum)
-    result = fit(build, obs, start, bounds, gtol=float(p["gtol"]), seed=int(p["seed"]), log=True,
+    # the first solve starts from the angles of the observed (noisy) nodes, so that the fit
+    # follows the observed branch (a random start can settle on another stable state)
+    base = true_model.lattice.base[:, None, :].expand(target.shape[:-2] + (1, 3))
+    q_obs = angles_from_positions(torch.cat((base, target), dim=-2))
+    result = fit(build, obs, start, bounds, gtol=float(p["gtol"]), q0=q_obs, log=True,
                  callback=lambda e: log.info("fit evaluation: misfit %.6g params %s (%.1f s)", e["misfit"],
                                              e["params"], e["seconds"]))
     deform = float((x_true - true_model.lattice.reference_positions()[..., 1:, :]).norm(dim=-1).max())
@@ -567,4 +581,4 @@ def recover_material_job(cfg, outdir) -> dict:
     return {k: v for k, v in rec.items() if k not in ("history", "params")}
 
 
-__all__ = ["fit", "FitResult", "Observation", "recover_material", "recovery_builder", "RECOVERY_DEFAULTS"]
+__all__ = ["fit", "FitResult", "Observation", "angles_from_positions", "recover_material", "recovery_builder", "RECOVERY_DEFAULTS"]

@@ -163,7 +163,7 @@ def bundle() -> dict:
     return {"scene": "axisymmetric bundle l=2, m=4, n=6, L=1, radius 1, Bending(B_int, B_ext), Springs(K), "
                      "NonOverlap(C1, 4), AxialLoad(N_x), RadialPinchLoad(N_p), Clamped(100) + Pinned(100); "
                      + ", ".join(f"{k}={v:g}" for k, v in BUNDLE.items()),
-            "grad_rms_base": rms0, "min_eigenvalue": lam, "quantities": {k: float(v) for k, v in vals.items()},
+            "grad_rms_base": rms0, "min_eigenvalue": lam, "quantities": {k: float(v.detach()) for k, v in vals.items()},
             "rows": rows, "worst_rel_err_vs_fd": worst}
 
 
