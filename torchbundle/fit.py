@@ -42,7 +42,7 @@ import torch
 from .implicit import HessianSolver, NotAMinimumError, attach, detached, jacobian, refine
 from .model import Model
 
-log = logging.getLogger("torchbundle")
+_log = logging.getLogger("torchbundle")
 
 
 @dataclass
@@ -320,7 +320,7 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
                 return model, q, 0
         for attempt, start in enumerate(starts):
             if state["q"] is not None:
-                log.info("fit: Newton from the last equilibrium failed at %s; %s from the %s start", values,
+                _log.info("fit: Newton from the last equilibrium failed at %s; %s from the %s start", values,
                          solve_kwargs["method"], "last" if attempt == 0 and len(starts) == 2 else "first")
             res = minimize(plain, start, **solve_kwargs)
             qs = res.q
@@ -505,7 +505,7 @@ def recover_material(outdir=None, **params) -> dict:
     base = true_model.lattice.base[:, None, :].expand(target.shape[:-2] + (1, 3))
     q_obs = angles_from_positions(torch.cat((base, target), dim=-2))
     result = fit(build, obs, start, bounds, gtol=float(p["gtol"]), q0=q_obs, log=True,
-                 callback=lambda e: log.info("fit evaluation: misfit %.6g params %s (%.1f s)", e["misfit"],
+                 callback=lambda e: _log.info("fit evaluation: misfit %.6g params %s (%.1f s)", e["misfit"],
                                              e["params"], e["seconds"]))
     deform = float((x_true - true_model.lattice.reference_positions()[..., 1:, :]).norm(dim=-1).max())
     rec = {
