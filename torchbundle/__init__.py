@@ -13,6 +13,9 @@ from .model import Model
 from .compiling import compile, is_compiled, uncompile  # noqa: A001  tb.compile(model): the energy path through torch.compile
 from .solvers import IterationInfo, NonFiniteError, Result, grad_rms, minimize, scipy_hessp, scipy_objective
 from . import analysis, stability  # noqa: E402  tb.analysis.classify, tb.stability.critical_load
+from . import implicit  # noqa: E402  tb.implicit.attach: differentiable equilibria
+from .implicit import NotAMinimumError, implicit_equilibrium  # noqa: E402
+from .fit import FitResult, Observation, fit  # noqa: E402  tb.fit (the module: torchbundle.fit in sys.modules)
 from .continuation import continuation, seed_consistency  # noqa: E402  load paths
 from .io import ResultFileError, load_result
 
@@ -27,6 +30,7 @@ __all__ = [
     "BoundaryCondition", "Pinned", "Clamped", "ClampedJoint",
     "Model", "Geometry", "tangents", "positions", "compile", "uncompile", "is_compiled",
     "minimize", "Result", "IterationInfo", "NonFiniteError", "grad_rms", "scipy_objective", "scipy_hessp",
-    "testing", "load_result", "ResultFileError", "analysis", "stability", "continuation", "seed_consistency",
-    "__version__",
+    "testing", "load_result", "ResultFileError", "analysis", "stability", "implicit",
+    "implicit_equilibrium", "NotAMinimumError", "fit", "FitResult", "Observation", "continuation",
+    "seed_consistency", "__version__",
 ]

@@ -353,3 +353,12 @@ def twist_sweep(cfg, outdir: Path) -> dict:
                                 and data["angle"][1] != 0 else None),
         "files": files,
     }
+
+
+# -- fitting (issue 15) ---------------------------------------------------------
+def recover_material(cfg, outdir: Path) -> dict:
+    """``experiment=fit/recover_material``: the study is
+    :func:`torchbundle.fit.recover_material` (params: its ``RECOVERY_DEFAULTS``)."""
+    from ..fit import recover_material_job
+
+    return recover_material_job(cfg, outdir)
