@@ -240,3 +240,28 @@ def test_auto_compiles_a_copy_only_when_the_compile_is_warm(monkeypatch, tmp_pat
     run_model, method = minimize_module._auto_model(model, plan)
     assert method == "scipy" and seen == [run_model] and run_model is not model
     assert not tb.is_compiled(model)  # the caller's model is left eager
+
+
+def test_minimize_implicit_attaches_the_minimum_to_the_coefficients():
+    """d(mean end position)/dN_x of a small bundle from implicit=True equals a
+    central difference of two re-solves; a saddle is refused."""
+    def build(nx):
+        lat = tb.AxisymmetricLattice(3, 8, 3, 1.4)
+        return tb.Model(lat, [tb.Bending(0.01, 0.1), tb.Springs(0.07), tb.NonOverlap(1e-3, 4.0), tb.AxialLoad(nx)],
+                        boundary=[tb.Clamped(100.0), tb.Pinned(100.0)])
+
+    def measure(model, q):
+        return model.positions(q)[..., -1, 0].mean()
+
+    nx = torch.tensor(0.3, dtype=torch.float64, requires_grad=True)
+    model = build(nx)
+    res = tb.minimize(model, model.initial_state(0), method="newton", gtol=1e-11, implicit=True)
+    (d,) = torch.autograd.grad(measure(model, res.q), nx)
+    h = 1e-4
+    up = tb.minimize(build(0.3 + h), res.q.detach(), method="newton", gtol=1e-12).q
+    dn = tb.minimize(build(0.3 - h), res.q.detach(), method="newton", gtol=1e-12).q
+    fd = (measure(model, up) - measure(model, dn)) / (2 * h)
+    assert d.item() == pytest.approx(fd.item(), rel=1e-5)
+    column = rod(12, torch.tensor(1.5 * PI2, requires_grad=True), tb.Pinned(1e3))
+    with pytest.raises(tb.NotAMinimumError, match="certified minimum"):
+        tb.minimize(column, column.reference_state(), method="newton", gtol=1e-8, escape=False, implicit=True)

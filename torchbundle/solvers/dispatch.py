@@ -45,7 +45,7 @@ def _number(name, v, *, integer=False, what=None):
 def minimize(model: Model, q0, method: str = "auto", gtol: float = 1e-5, max_iter: int = 10000,
              time_limit: float | None = None, history_size: int = 10, callback: Callable | None = None,
              on_nonfinite: str = "raise", coordinates: str = "edges", certify: bool = True,
-             escape: bool = True) -> Result:
+             escape: bool = True, implicit: bool = False) -> Result:
     """Minimise ``model.energy`` from ``q0``.
 
     Args:
@@ -91,6 +91,11 @@ def minimize(model: Model, q0, method: str = "auto", gtol: float = 1e-5, max_ite
             is pushed along its negative-curvature direction and solved
             again (at most three times); ``escape=False`` returns the saddle,
             with ``stable=False`` and ``status == "saddle"``.
+        implicit: return ``res.q`` joined to the autograd graph of the
+            model's coefficients that require grad (:func:`torchbundle.implicit.attach`):
+            the solve runs on a detached copy, the result must be a certified
+            minimum (else :class:`~torchbundle.implicit.NotAMinimumError`), and
+            any function of ``res.q`` can then call ``.backward()``.
 
     Returns:
         :class:`Result`.
@@ -121,7 +126,7 @@ def minimize(model: Model, q0, method: str = "auto", gtol: float = 1e-5, max_ite
         raise ValueError(f"coordinates must be one of {COORDINATES}, got {coordinates!r}")
     if coordinates != "edges" and method != "scipy":
         raise ValueError(f"coordinates={coordinates!r} is supported by method='scipy' only, got method={method!r}")
-    for name, flag in (("certify", certify), ("escape", escape)):
+    for name, flag in (("certify", certify), ("escape", escape), ("implicit", implicit)):
         if not isinstance(flag, (bool, np.bool_)):
             raise TypeError(f"{name} must be True or False, got {flag!r}")
     if isinstance(q0, np.ndarray):
@@ -138,6 +143,10 @@ def minimize(model: Model, q0, method: str = "auto", gtol: float = 1e-5, max_ite
     if q0.ndim == 4 and S is not None and q0.shape[0] != S:
         raise ValueError(f"q0 has {q0.shape[0]} scenes but the coefficients have {S}; give q0 of shape "
                          f"({S}, 2, F, n), e.g. model.initial_state(list_of_{S}_seeds), or one (2, F, n) state")
+    if implicit:
+        return _implicit(model, q0, dict(method=method, gtol=gtol, max_iter=max_iter, time_limit=time_limit,
+                                         history_size=history_size, callback=callback, on_nonfinite=on_nonfinite,
+                                         coordinates=coordinates, certify=True, escape=escape))
     kw = dict(gtol=gtol, max_iter=max_iter, time_limit=time_limit, history_size=history_size,
               callback=callback, on_nonfinite=on_nonfinite)
     opts = dict(certify=certify, escape=escape, coordinates=coordinates)
@@ -152,6 +161,19 @@ def minimize(model: Model, q0, method: str = "auto", gtol: float = 1e-5, max_ite
             raise
         return _finish_one(model, _unbatch(res), method, kw, opts, time.perf_counter() - res.wall_time)
     return _solve_one(model, q0, method, kw, opts)
+
+
+def _implicit(model, q0, kw) -> Result:
+    """``implicit=True``: solve a detached copy, check the certificate, attach."""
+    from ..implicit import NotAMinimumError, attach, detached
+
+    res = minimize(detached(model), q0, **kw)
+    status = res.status if isinstance(res.status, list) else [res.status]
+    if any(st != "converged" for st in status):
+        raise NotAMinimumError(f"implicit=True needs a certified minimum, but the solve ended {status}: "
+                               f"{res.message}")
+    res.q = attach(model, res.q)
+    return res
 
 
 # -- auto -------------------------------------------------------------------
