@@ -299,7 +299,8 @@ def build_model(cfg, **overrides) -> Model:
         raise ConfigError("bc.twist", "turns the pinned end: it needs a pinned end (bc=pinned, clamped_pinned "
                                       "or joint_pinned)")
     dtype = overrides.get("dtype") or _dtype(cfg)
-    return Model(lattice, terms, boundary=boundary, skip_zero=True, dtype=dtype)
+    scaling = str(_config.plain(cfg.material.get("scaling", "thesis"))) if cfg.get("material") else "thesis"
+    return Model(lattice, terms, boundary=boundary, skip_zero=True, dtype=dtype, scaling=scaling)
 
 
 # -- solving ----------------------------------------------------------------

@@ -57,6 +57,16 @@ class RenderField(_Choice):
     x = "x"
 
 
+class Scaling(_Choice):
+    per_length = "per_length"
+    thesis = "thesis"
+
+
+class Cut(_Choice):
+    achiral = "achiral"
+    thesis = "thesis"
+
+
 class DType(_Choice):
     float64 = "float64"
     float32 = "float32"
@@ -153,6 +163,13 @@ class MaterialConfig:
     c3: float = MISSING
     k_diag: Optional[float] = None
     signed: bool = True
+    # The form of the coefficients (docs/model.md, "Per-length coefficients")
+    # and the non-overlap cut ("Achiral non-overlap cut"). The command line's
+    # defaults are the thesis's per-node form and chiral cut, in which the
+    # calibrated defaults above were found; the library's defaults are
+    # per_length and achiral. A recalibration in those is open work.
+    scaling: Scaling = Scaling.thesis
+    cut: Cut = Cut.thesis
 
 
 @dataclass

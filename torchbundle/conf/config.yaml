@@ -36,6 +36,11 @@ material:
   c1: 1.0e-3
   c2: 4.0
   c3: 100.0
+  # thesis: per-node sums and the thesis's chiral cut, the form these values
+  # were calibrated in; per_length/achiral make n a resolution only
+  # (docs/model.md). The library's own defaults are per_length and achiral.
+  scaling: thesis
+  cut: thesis
 
 # Loads of the default scene (docs/model.md §3): a compressed, radially pinched bundle.
 loads:

@@ -3,3 +3,4 @@ _target_: torchbundle.NonOverlap
 c1: ${material.c1}
 c2: ${material.c2}
 signed: ${material.signed}
+cut: ${material.cut}
