@@ -110,7 +110,10 @@ BROKEN_TERMS = {
                                               r"torch.Tensor .* got float"),
     "a numpy array": (lambda t, g: (g.theta ** 2).sum((-1, -2)).detach().numpy(), TypeError, "got ndarray"),
     "detached": (lambda t, g: (g.theta ** 2).sum((-1, -2)).detach(), ValueError, "has no gradient path to q"),
-    "a constant": (lambda t, g: torch.zeros(g.batch_shape, dtype=g.q.dtype), ValueError, "no gradient path"),
+    "depends on q through numpy": (lambda t, g: torch.as_tensor((g.theta.detach().numpy() ** 2).sum((-1, -2))),
+                                   ValueError, "but changes with q"),
+    "detached zero at the reference": (lambda t, g: (g.theta.detach() ** 2).sum((-1, -2)) * (1 + 0 * t.c), ValueError,
+                                       r"no gradient path to q .* but changes with q"),
     "float64 in float32": (lambda t, g: (g.theta.double() ** 2).sum((-1, -2)), TypeError,
                            r"must be in the model's dtype torch.float32, got torch.float64"),
 }
@@ -126,6 +129,20 @@ def test_a_term_with_a_wrong_output_is_refused_at_construction(case):
     for dtype in (torch.float32, torch.float64):
         model = tb.Model(lat, [tb.Bending(), _Custom(_good)], boundary=tb.Pinned(), dtype=dtype)
         assert model.energy(model.initial_state(0)).shape == ()
+
+
+def test_a_constant_term_is_accepted_and_has_zero_gradient():
+    """A term that does not depend on q (a probe, an energy offset) has no
+    gradient path and needs none: Model accepts it, alone or with others."""
+    lat = tb.CartesianLattice(1, 2, 4, 2.0)
+    const = lambda t, g: t.c.to(g.q.dtype) * g.q.new_ones(g.batch_shape)  # noqa: E731
+    alone = tb.Model(lat, [_Custom(const, c=2.5)])
+    q = alone.initial_state(0)
+    e, g = alone.energy_and_grad(q)
+    assert e.item() == 2.5 and torch.equal(g, torch.zeros_like(q))
+    model = tb.Model(lat, [tb.Bending(), _Custom(const, c=torch.tensor([1.0, 2.0], dtype=torch.float64))])
+    e, g = model.energy_and_grad(model.initial_state([0, 1]))
+    assert e.shape == (2,) and torch.isfinite(g).all()
 
 
 def test_a_term_that_ignores_the_batch_of_its_coefficients_is_refused():

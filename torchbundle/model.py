@@ -63,7 +63,9 @@ class Model(nn.Module):
     At construction every term is evaluated once (eagerly, on a batch of the
     reference state and a small perturbed state, or of S such states): each
     must return a tensor of the batch shape, in the model's dtype, with a
-    gradient path to q, else a ``TypeError``/``ValueError`` names the term.
+    gradient path to q (or be constant in q: evaluated again at other
+    states it gives the same values), else a ``TypeError``/``ValueError``
+    names the term.
     A coefficient that overflows ``dtype`` (1e39 in float32) is a
     ``ValueError`` naming the term and the coefficient.
     """
@@ -138,6 +140,8 @@ class Model(nn.Module):
                                  f"is built, on a batch of states of shape {tuple(q.shape)})")
                     raise
                 self._check_output(t, e, batch)
+                if not e.requires_grad:
+                    self._check_constant(t, e, q)
 
     def _check_output(self, t: EnergyTerm, e, batch: tuple) -> None:
         label = _term_label(t)
@@ -152,11 +156,22 @@ class Model(nn.Module):
             raise TypeError(f"{label}: energy(geom) must be in the model's dtype {self.dtype}, got {e.dtype}; "
                             f"build tensors from geom (torch.as_tensor(v, dtype=geom.q.dtype)), not float64 "
                             f"defaults")
-        if not e.requires_grad:
-            raise ValueError(f"{label}: energy(geom) has no gradient path to q (requires_grad is False for a q "
-                             f"that requires grad): it was detached, converted to a number, or computed "
-                             f"outside autograd (numpy, .item(), torch.no_grad); solvers need autograd's gradient. "
-                             f"A term with nothing to penalise returns torchbundle.energy.base.zero_energy(geom)")
+
+    def _check_constant(self, t: EnergyTerm, e: torch.Tensor, q: torch.Tensor) -> None:
+        """A term without a gradient path to q is accepted only if it is a
+        constant (a probe, an offset): evaluated again at other states it
+        must give the same values (NaN where NaN). Otherwise it depends on q
+        but autograd cannot see how, and every gradient would be wrong."""
+        with torch.enable_grad():
+            other = t.energy(Geometry.from_angles((q.detach() * -3.0 + 0.05).requires_grad_(True), self.lattice))
+        same = isinstance(other, torch.Tensor) and other.shape == e.shape and bool(
+            ((other == e) | (other.isnan() & e.isnan())).all())
+        if not same:
+            raise ValueError(f"{_term_label(t)}: energy(geom) has no gradient path to q (requires_grad is False "
+                             f"for a q that requires grad) but changes with q: it was detached, converted to a "
+                             f"number, or computed outside autograd (numpy, .item(), torch.no_grad); solvers need "
+                             f"autograd's gradient. (A constant term is fine; a term with nothing to penalise can "
+                             f"return torchbundle.energy.base.zero_energy(geom).)")
 
     # -- shapes -------------------------------------------------------------
     @property
@@ -242,6 +257,8 @@ class Model(nn.Module):
         with torch.enable_grad():
             qq = q.detach().requires_grad_(True)
             e = self.energy(qq)
+            if not e.requires_grad:  # every term a constant (Model accepts those): the gradient is zero
+                return e.detach(), torch.zeros_like(qq)
             (g,) = torch.autograd.grad(e.sum(), qq)
         return e.detach(), g
 
