@@ -111,10 +111,10 @@ def link_springs(q, x, base, pairs, n, r, k_len, k_shear):
         for k in range(1, n + 1):
             ta, tb = tangent(q[0, a, k - 1], q[1, a, k - 1]), tangent(q[0, b, k - 1], q[1, b, k - 1])
             ma, mb = 0.5 * (x[a, k - 1] + x[a, k]), 0.5 * (x[b, k - 1] + x[b, k])
-            tau = (ta + tb) / np.linalg.norm(ta + tb)
+            tau = (ta + tb) / 2
             delta = mb - ma
             slide = float(delta @ tau)
-            eps = np.linalg.norm(delta - slide * tau) / d0 - 1
+            eps = math.sqrt(max(float(delta @ delta) - slide ** 2, 0.0)) / d0 - 1
             E += r * (0.5 * k_len * eps ** 2 + 0.5 * k_shear * (slide / d0) ** 2)
     return E
 

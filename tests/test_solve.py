@@ -159,7 +159,9 @@ def test_joint_coordinates_reach_the_same_elastica_in_fewer_evaluations():
     joints = tb.minimize(model, q0, method="scipy", gtol=1e-7, coordinates="joints")
     assert bool(edges.converged) and bool(joints.converged), joints.message
     assert joints.grad_rms.item() <= 1e-7
-    assert joints.energy.item() == pytest.approx(edges.energy.item(), rel=1e-10)
+    # the energy is the work relative to the straight state, a small difference: compare it on the
+    # scale of the load's work N_x L (what rel=1e-10 of the absolute energy N_x (L - δ) was)
+    assert joints.energy.item() == pytest.approx(edges.energy.item(), abs=1e-10 * 1.1 * P_EULER * L)
     assert shortening(model, joints.q) == pytest.approx(shortening(model, edges.q), rel=1e-6)
     assert shortening(model, joints.q) == pytest.approx(elastica_shortening(1.1), rel=0.01)
     assert joints.evaluations < 0.6 * edges.evaluations, (joints.evaluations, edges.evaluations)
@@ -173,7 +175,8 @@ def test_joint_coordinates_for_a_batch_of_loads():
     res = tb.minimize(model, q0, method="scipy", gtol=1e-7, coordinates="joints")
     ref = tb.minimize(model, q0, method="scipy", gtol=1e-7)
     assert res.converged.all() and res.q.shape == q0.shape
-    torch.testing.assert_close(res.energy, ref.energy, rtol=1e-10, atol=0)
+    # relative energies (zero when straight, the 0.5 P_cr scene): on the scale of the load's work
+    torch.testing.assert_close(res.energy, ref.energy, rtol=0, atol=1e-10 * float(loads.max()) * L)
 
 
 def test_limits_return_best_state_not_converged():

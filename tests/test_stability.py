@@ -153,8 +153,8 @@ def test_solve_recovers_from_a_near_fold_start(method, dtype):
     assert bool(res.converged), res
     assert probe.seen[0] > 3e4  # measured 4.0e4
     assert_clean_outcome(res, model)
-    # straight along +x: energy -N_x L = -1
-    assert res.energy.item() == pytest.approx(-1.0, abs=1e-5)
+    # straight along +x: the reference state, energy 0 (the load's work is relative to it)
+    assert res.energy.item() == pytest.approx(0.0, abs=1e-5)
     assert model.positions(res.q)[0, -1, 0].item() == pytest.approx(1.0, abs=1e-5)
 
 
@@ -173,7 +173,7 @@ def test_solve_recovers_from_a_fold_within_1e6(method, dtype):
     res = tb.minimize(model, q0, method=method, gtol=1e-6 if dtype == F64 else 1e-3)
     assert probe.seen[0] > 1e12
     assert bool(res.converged), res
-    assert res.energy.item() == pytest.approx(-1.0, abs=1e-6)
+    assert res.energy.item() == pytest.approx(0.0, abs=1e-6)  # straight: the reference state
     assert_clean_outcome(res, model)
 
 
@@ -268,7 +268,10 @@ def test_every_node_on_one_point_is_finite(lattice):
             assert torch.isfinite(g).all(), term.name
     u = model.term("non_overlap").reduced_volumes(geom)
     assert torch.equal(u, torch.zeros_like(u))
-    assert model.term("non_overlap").energy(geom).item() == pytest.approx(0.1 * u.numel())
+    # h(0) = 1 on every tetrahedron: C1 Σ ω s (the cut's weights, the per-length slice weight r)
+    nov = model.term("non_overlap")
+    expected = 0.1 * float(nov.tet_weights.sum()) * lat.cells.shape[0] * lat.n
+    assert nov.energy(geom).item() == pytest.approx(expected)
 
 
 # ---------------------------------------------------------------------------

@@ -126,8 +126,10 @@ class Springs(EnergyTerm):
         # between the positions of close neighbours
         dt = tb - ta
         delta = self.d0_vec[..., None] + self.edge * (torch.cumsum(dt, dim=-1) - 0.5 * dt)
-        tsum = ta + tb
-        slide = (delta * tsum).sum(-3) / _length(tsum, -3)          # δ = Δ·τ
+        # δ = Δ·τ with τ = (t_a + t_b)/2, |τ| = cos(α/2) <= 1 for tangents at an angle α: smooth even
+        # where the neighbours' tangents are opposite (a normalised mean tangent is undefined there),
+        # and |Δ|² - δ² >= 0 (Cauchy-Schwarz)
+        slide = 0.5 * (delta * (ta + tb)).sum(-3)
         perp_sq = torch.clamp_min((delta * delta).sum(-3) - slide * slide, 0.0)
         d0 = self.d0_link[:, None]
         eps = torch.sqrt(perp_sq + torch.finfo(perp_sq.dtype).tiny) / d0 - 1
