@@ -670,12 +670,12 @@ def bundle(b_int=1.0, b_ext=10.0, k=0.01, c2=1.0, nx=0.5, n=6, dtype=F64):
 @pytest.mark.parametrize("factor", [10.0, 1e3])
 def test_load_far_above_critical(method, factor):
     """A pinned rod at 10 and 1000 P_Euler: it folds straight back (x_end = -L),
-    the only minimum the pinned end allows, E = -N_x L."""
+    the only minimum the pinned end allows, E = N_x (x_end - L) = -2 N_x L."""
     model = rod(8, factor * P_EULER)
     res = tb.minimize(model, model.initial_state(0), method=method, gtol=1e-6, max_iter=3000, time_limit=20)
     assert bool(res.converged), res  # measured 17-53 iterations
     assert_clean_outcome(res, model, time_limit=20)
-    assert res.energy.item() == pytest.approx(-factor * P_EULER, rel=1e-9)
+    assert res.energy.item() == pytest.approx(-2 * factor * P_EULER, rel=1e-9)
 
 
 @pytest.mark.parametrize("case", [
