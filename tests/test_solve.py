@@ -162,7 +162,9 @@ def test_joint_coordinates_reach_the_same_elastica_in_fewer_evaluations():
     # the energy is the work relative to the straight state, a small difference: compare it on the
     # scale of the load's work N_x L (what rel=1e-10 of the absolute energy N_x (L - δ) was)
     assert joints.energy.item() == pytest.approx(edges.energy.item(), abs=1e-10 * 1.1 * P_EULER * L)
-    assert shortening(model, joints.q) == pytest.approx(shortening(model, edges.q), rel=1e-6)
+    # two stops at gtol 1e-7 on a flat minimum (1.1 P_cr): measured 1.4e-6 apart since the energy is
+    # relative to the straight state (the constant N_x L changed L-BFGS's rounding, 1e-6 before)
+    assert shortening(model, joints.q) == pytest.approx(shortening(model, edges.q), rel=5e-6)
     assert shortening(model, joints.q) == pytest.approx(elastica_shortening(1.1), rel=0.01)
     assert joints.evaluations < 0.6 * edges.evaluations, (joints.evaluations, edges.evaluations)
 
