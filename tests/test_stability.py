@@ -155,8 +155,8 @@ def test_solve_recovers_from_a_near_fold_start(method, dtype):
     assert bool(res.converged), res
     assert probe.seen[0] > 3e4  # measured 4.0e4
     assert_clean_outcome(res, model)
-    # straight along +x: energy -N_x L = -1
-    assert res.energy.item() == pytest.approx(-1.0, abs=1e-5)
+    # straight along +x: the reference state, energy 0 (the load's work is relative to it)
+    assert res.energy.item() == pytest.approx(0.0, abs=1e-5)
     assert model.positions(res.q)[0, -1, 0].item() == pytest.approx(1.0, abs=1e-5)
 
 
@@ -176,7 +176,7 @@ def test_solve_recovers_from_a_fold_within_1e6(method, dtype):
     res = tb.minimize(model, q0, method=method, gtol=1e-6 if dtype == F64 else 1e-3)
     assert probe.seen[0] > 1e12
     assert bool(res.converged), res
-    assert res.energy.item() == pytest.approx(-1.0, abs=1e-6)
+    assert res.energy.item() == pytest.approx(0.0, abs=1e-6)  # straight: the reference state
     assert_clean_outcome(res, model)
 
 
@@ -271,7 +271,10 @@ def test_every_node_on_one_point_is_finite(lattice):
             assert torch.isfinite(g).all(), term.name
     u = model.term("non_overlap").reduced_volumes(geom)
     assert torch.equal(u, torch.zeros_like(u))
-    assert model.term("non_overlap").energy(geom).item() == pytest.approx(0.1 * u.numel())
+    # h(0) = 1 on every tetrahedron: C1 Σ ω s (the cut's weights, the per-length slice weight r)
+    nov = model.term("non_overlap")
+    expected = 0.1 * float(nov.tet_weights.sum()) * lat.cells.shape[0] * lat.n
+    assert nov.energy(geom).item() == pytest.approx(expected)
 
 
 # ---------------------------------------------------------------------------
@@ -685,12 +688,12 @@ def bundle(b_int=1.0, b_ext=10.0, k=0.01, c2=1.0, nx=0.5, n=6, dtype=F64):
 @pytest.mark.parametrize("factor", [10.0, 1e3])
 def test_load_far_above_critical(method, factor):
     """A pinned rod at 10 and 1000 P_Euler: it folds straight back (x_end = -L),
-    the only minimum the pinned end allows, E = -N_x L."""
+    the only minimum the pinned end allows, E = N_x (x_end - L) = -2 N_x L."""
     model = rod(8, factor * P_EULER)
     res = tb.minimize(model, model.initial_state(0), method=method, gtol=1e-6, max_iter=3000, time_limit=20)
     assert bool(res.converged), res  # measured 17-53 iterations
     assert_clean_outcome(res, model, time_limit=20)
-    assert res.energy.item() == pytest.approx(-factor * P_EULER, rel=1e-9)
+    assert res.energy.item() == pytest.approx(-2 * factor * P_EULER, rel=1e-9)
 
 
 @pytest.mark.parametrize("case", [
