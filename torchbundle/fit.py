@@ -151,6 +151,7 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
         bounds: Mapping[str, tuple] | None = None, *, q0: torch.Tensor | None = None, seed: int = 0,
         gtol: float = 1e-10, solve_kwargs: dict | None = None, newton_steps: int = 3, warm_newton: bool = True,
         escapes: int = 3, substeps: int = 3, log: bool | Sequence[str] = False, first_step: float = 0.1,
+        follow_branch: bool = False,
         implicit_kwargs: dict | None = None, ftol: float = 1e-15, pgtol: float = 1e-12, max_iter: int = 200,
         residual_variance: str | float = "estimate", callback: Callable | None = None) -> FitResult:
     """Fit the parameters of ``build`` to observed equilibria (module docstring).
@@ -181,6 +182,11 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
             ``tb.minimize``.
         escapes: a solve that ends at a saddle is pushed along the negative
             mode (5% of its largest angle) and re-solved, up to this many times.
+        follow_branch: after the first solve, only Newton continuation from the
+            last equilibrium (``substeps``); a step where it fails is rejected
+            (a misfit of 1000x the start's, so the line search steps back)
+            instead of re-solved by L-BFGS, which may land on another stable
+            branch and make the misfit jump. For multistable scenes.
         first_step: L-BFGS-B's first step (unit length in its variables) is a
             relative change of about this much in the parameters; later steps
             follow the curvature it learns. A large first step can land on a
@@ -355,7 +361,21 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
     def fun(x):
         ts = time.perf_counter()
         p = params_of(x)
-        model, q, its = equilibrium(p)
+        if follow_branch and state["q"] is not None:
+            model = build(p)
+            q = continue_newton(detached(model), p)
+            if q is None:
+                # the step leaves the last equilibrium's branch (or meets an instability):
+                # a large misfit makes L-BFGS-B's line search step back
+                pv = to_p(x)
+                state["history"].append({"params": {k: float(pv[j]) for j, k in enumerate(names)},
+                                         "misfit": None, "rejected": True, "seconds": time.perf_counter() - ts})
+                _log.info("fit: step to %s rejected (off the branch of the last equilibrium)",
+                          state["history"][-1]["params"])
+                return 1e3, state["g_last"]
+            its = 0
+        else:
+            model, q, its = equilibrium(p)
         state["q"] = q
         state["p"] = {k: float(v.detach()) for k, v in p.items()}
         qa = attach(model, q, **implicit_kwargs)
@@ -376,7 +396,8 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
         state["last"] = (x.copy(), model, q, p)
         if callback is not None:
             callback(entry)
-        return f / state["f0"], g * dp_dx(pv) / state["f0"]
+        state["g_last"] = g * dp_dx(pv) / state["f0"]
+        return f / state["f0"], state["g_last"]
 
     x0 = np.where(logs, 0.0, p0 / scale / first_step)
     opt = scipy.optimize.minimize(fun, x0, jac=True, method="L-BFGS-B", bounds=sb,
@@ -504,7 +525,7 @@ def recover_material(outdir=None, **params) -> dict:
     # follows the observed branch (a random start can settle on another stable state)
     base = true_model.lattice.base[:, None, :].expand(target.shape[:-2] + (1, 3))
     q_obs = angles_from_positions(torch.cat((base, target), dim=-2))
-    result = fit(build, obs, start, bounds, gtol=float(p["gtol"]), q0=q_obs, log=True,
+    result = fit(build, obs, start, bounds, gtol=float(p["gtol"]), q0=q_obs, log=True, follow_branch=True,
                  callback=lambda e: _log.info("fit evaluation: misfit %.6g params %s (%.1f s)", e["misfit"],
                                              e["params"], e["seconds"]))
     deform = float((x_true - true_model.lattice.reference_positions()[..., 1:, :]).norm(dim=-1).max())
@@ -518,6 +539,7 @@ def recover_material(outdir=None, **params) -> dict:
         "message": result.message, "iterations": result.iterations, "evaluations": result.evaluations,
         "correlation": (result.covariance / np.sqrt(np.outer(np.diag(result.covariance),
                                                               np.diag(result.covariance)))).tolist(),
+        "rejected_steps": sum(1 for h in result.history if h.get("rejected")),
         "history": result.history, "wall_time": time.perf_counter() - t0,
     }
     if outdir is not None:
@@ -551,7 +573,8 @@ def recovery_figure(rec: dict, target: torch.Tensor, fitted_x: torch.Tensor, tru
     ax[0].set_ylabel("value / truth")
     ax[0].set_title(f"recovered parameters (noise {rec['sigma']:g})")
     ax[0].legend()
-    ax[1].semilogy([h["misfit"] for h in rec["history"]], ".-")
+    ax[1].semilogy([i for i, h in enumerate(rec["history"]) if not h.get("rejected")],
+                   [h["misfit"] for h in rec["history"] if not h.get("rejected")], ".-")
     ax[1].set_xlabel("evaluation (equilibria re-solved)")
     ax[1].set_ylabel("misfit ½|r|²")
     ax[1].set_title(f"L-BFGS-B: {rec['iterations']} iterations, {rec['evaluations']} evaluations")
