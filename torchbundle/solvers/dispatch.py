@@ -69,7 +69,7 @@ def minimize(model: Model, q0, method: str = "auto", gtol: float = 1e-5, max_ite
             last finite state) when the start is non-finite or no finite
             progress is possible; ``"return"`` returns that state, not converged.
         coordinates: the variables L-BFGS works in (``method="scipy"`` only).
-            ``"edges"`` (default): the angles ``q`` of MODEL.md §1.
+            ``"edges"`` (default): the angles ``q`` of docs/model.md §1.
             ``"joints"``: the turn at each joint, ``z_k = q_k - q_{k-1}``
             (:func:`edges_to_joints`). Bending is then diagonal in the
             variables, so on bending-dominated problems (single filaments,

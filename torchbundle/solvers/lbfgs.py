@@ -15,7 +15,7 @@ def _torch_lbfgs(model, q0, *, gtol, max_iter, time_limit, history_size, callbac
     t0 = time.perf_counter()
     tracker = _Tracker(gtol, time_limit, t0)
     param = torch.nn.Parameter(q0.detach().clone())
-    # torch's own tolerances are disabled (its test is max-abs, MODEL.md §5
+    # torch's own tolerances are disabled (its test is max-abs, docs/model.md §5
     # asks for RMS): convergence, stalls and time limits are caught in the closure.
     def make_opt(iters):
         return torch.optim.LBFGS([param], lr=1, max_iter=iters, max_eval=3 * iters + 25, tolerance_grad=0.0,

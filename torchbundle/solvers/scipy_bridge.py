@@ -86,7 +86,7 @@ def _scipy(model, q0, *, gtol, max_iter, time_limit, history_size, callback, on_
         if not (math.isfinite(f) and np.isfinite(g).all()):
             tracker.reject()
             return _backoff_value(tracker, big), np.zeros_like(g)
-        tracker.record_array(x, f, g)  # the state and dE/dq: the convergence test is MODEL.md's in both
+        tracker.record_array(x, f, g)  # the state and dE/dq: the convergence test of docs/model.md §5 in both
         return f, (joint_gradient(g.reshape(shape)).ravel() if joints[0] else g)
 
     it = [0]
