@@ -537,8 +537,7 @@ def recover_material(outdir=None, **params) -> dict:
         "error_in_stderr": {k: (result.params[k] - truth[k]) / result.stderr[k] for k in truth},
         "residual_rms": result.residual_rms, "misfit": result.misfit, "success": result.success,
         "message": result.message, "iterations": result.iterations, "evaluations": result.evaluations,
-        "correlation": (result.covariance / np.sqrt(np.outer(np.diag(result.covariance),
-                                                              np.diag(result.covariance)))).tolist(),
+        "correlation": _correlation(result.covariance),
         "rejected_steps": sum(1 for h in result.history if h.get("rejected")),
         "history": result.history, "wall_time": time.perf_counter() - t0,
     }
@@ -552,6 +551,15 @@ def recover_material(outdir=None, **params) -> dict:
         recovery_figure(rec, target, true_model.positions(result.q)[..., 1:, :].detach(), x_true,
                         outdir / "recover_material.png")
     return rec
+
+
+def _correlation(cov: np.ndarray) -> list:
+    """Correlation matrix of a covariance; NaN rows for undetermined (infinite-variance) parameters."""
+    d = np.sqrt(np.diag(cov))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c = cov / np.outer(d, d)
+    c[~np.isfinite(c)] = np.nan
+    return c.tolist()
 
 
 def recovery_figure(rec: dict, target: torch.Tensor, fitted_x: torch.Tensor, true_x: torch.Tensor, path) -> None:
