@@ -107,7 +107,9 @@ def terms():
 @pytest.mark.parametrize("kind", LATTICES)
 def test_every_term_matches_loop_reference(kind):
     lat = LATTICES[kind]()
-    model = tb.Model(lat, terms())
+    # the loops are the thesis's per-node form with its cut (per-length and achiral: test_physics.py)
+    ts = [tb.NonOverlap(0.05, 1.3, cut="thesis") if isinstance(t, tb.NonOverlap) else t for t in terms()]
+    model = tb.Model(lat, ts, scaling="thesis")
     base, axis, boundary = lat.base.numpy(), lat.axis.numpy(), lat.boundary.numpy()
     for seed in range(2):
         q = tbt.random_state(model, seed)
