@@ -71,9 +71,11 @@ def test_cells_counter_clockwise_and_prism_volumes():
         e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
         area = 0.5 * (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
         assert bool((area > 0).all())
-        model = tb.Model(lat, [tb.NonOverlap(1.0, 1.0)])
-        v0 = model.term("non_overlap").v0.reshape(lat.cells.shape[0], lat.n, 3)
-        assert torch.allclose(v0, (area * lat.r / 3)[:, None, None].expand_as(v0), rtol=1e-12)
+        # the thesis's cut has 3 tetrahedra per prism slice, the achiral one 12 (all six cuts), each A r / 3
+        for cut, T in (("thesis", 3), ("achiral", 12)):
+            model = tb.Model(lat, [tb.NonOverlap(1.0, 1.0, cut=cut)])
+            v0 = model.term("non_overlap").v0.reshape(lat.cells.shape[0], lat.n, T)
+            assert torch.allclose(v0, (area * lat.r / 3)[:, None, None].expand_as(v0), rtol=1e-12)
 
 
 def test_fascicle_data_file():
