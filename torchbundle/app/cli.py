@@ -343,7 +343,10 @@ def library_method(method) -> str:
     import inspect
 
     method = str(_config.plain(method))
-    has_auto = inspect.signature(minimize).parameters["method"].default == "auto"
+    import torchbundle as _tb  # the library's own minimize (cli.minimize may be wrapped, e.g. in tests)
+
+    param = inspect.signature(_tb.minimize).parameters.get("method")
+    has_auto = param is not None and param.default == "auto"
     if has_auto or method not in ("auto", "newton"):
         return method
     if method == "auto":
