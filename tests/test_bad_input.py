@@ -185,7 +185,7 @@ def test_bad_seeds(seed, err, match):
 
 # -- solver arguments --------------------------------------------------------------------
 @pytest.mark.parametrize("kw, err, match", [
-    (dict(method="newton"), ValueError, r"method must be one of \('lbfgs', 'scipy', 'batched'\), got 'newton'"),
+    (dict(method="bfgs"), ValueError, r"method must be one of \('auto', 'newton', 'lbfgs', 'scipy', 'batched'\), got 'bfgs'"),
     (dict(gtol=-1.0), ValueError, "gtol must be a positive number, got -1.0"),
     (dict(gtol=float("nan")), ValueError, "gtol must be a positive number"),
     (dict(max_iter=0), ValueError, "max_iter must be a positive integer, got 0"),

@@ -103,7 +103,7 @@ def test_defaults_and_schema():
             if k != "defaults":
                 assert cfg[group][k] == v, (group, k)
     for k, v in top.material.items():
-        assert cfg.material[k] == v and isinstance(cfg.material[k], float), k
+        assert cfg.material[k] == v and (isinstance(cfg.material[k], float) or k in ("scaling", "cut")), k
     for k, v in top.loads.items():
         assert cfg.loads[k] == v, k
     assert set(cfg.loads) == {"nx", "ny", "nz", "np", "nrot"}

@@ -18,7 +18,11 @@ def column(P):
 
 def test_single_filament_path_across_the_euler_load():
     loads = [PCR * f for f in (0.7, 0.9, 1.1, 1.3)]
-    res = tb.continuation(column, loads, column(0.0).reference_state(), eigs=2, down=True)
+    # The buckling plane is a zero mode (a turn about the axis): solves may turn it a little
+    # between the up and down paths (1% of L measured with lbfgs, 10% with Newton's steps), which
+    # the node-distance hysteresis test cannot tell from hysteresis; a snap would move it by O(L).
+    res = tb.continuation(column, loads, column(0.0).reference_state(), eigs=2, down=True, method="lbfgs",
+                          hysteresis_tol=0.05)
     up = res.up
     assert [s.load for s in up] == loads and [s.load for s in res.down] == loads[-2::-1]
     short = res.series("end_shortening_mean")

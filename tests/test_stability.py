@@ -565,7 +565,7 @@ def leftovers(root):
     return sorted(p.name for p in root.rglob("*") if ".tmp" in p.name)
 
 
-def interrupt_scene(monkeypatch, name, after=3):
+def interrupt_scene(monkeypatch, name, after=1):
     """Make the solve of scene ``name`` raise KeyboardInterrupt (Ctrl-C) after ``after`` iterations."""
     from torchbundle.app import cli
 

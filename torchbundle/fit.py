@@ -273,7 +273,7 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
     solve_kwargs = {"method": "scipy", "max_iter": 20000, "gtol": max(gtol, 1e-7), **(solve_kwargs or {})}
     implicit_kwargs = dict(implicit_kwargs or {})
     solver_kwargs = {k: v for k, v in implicit_kwargs.items() if k != "max_grad_rms"}
-    from .solve import minimize
+    from .solvers import minimize
 
     t0 = time.perf_counter()
     state = {"q": None, "p": None, "f0": None, "history": [], "last": None}
@@ -508,7 +508,7 @@ def recover_material(outdir=None, **params) -> dict:
     t0 = time.perf_counter()
     true_model = build({k: torch.tensor(v, dtype=torch.float64) for k, v in truth.items()})
     S = true_model.batch_size()
-    from .solve import minimize
+    from .solvers import minimize
 
     res = minimize(true_model, true_model.initial_state([int(p["seed"])] * S), method="scipy", gtol=1e-8,
                    max_iter=20000)

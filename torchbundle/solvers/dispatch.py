@@ -357,6 +357,7 @@ def _batch(model, q0, method, kw, opts) -> Result:
         out.append(r)
     res = _stack(out, method, t0)
     res.stages = [r.stages for r in out]
+    res.reasons = [r.message for r in out]  # why each scene stopped
     return res
 
 

@@ -75,7 +75,9 @@ def newton(model, q0, *, gtol: float, max_iter: int, time_limit: float | None, c
             Hd = H.toarray() if N <= 4000 else None
             curv = None  # (lowest eigenvalue, its vector) once H is found indefinite
             for _ in range(60):
-                fac = Factor(H, mu, dense=Hd)
+                # a floor on the damping: along a zero mode (a buckled filament
+                # turning about its axis) an undamped step would amplify noise
+                fac = Factor(H, max(mu, 1e-9 * float(diag.max() if diag.size else 1.0)), dense=Hd)
                 if not fac.pd:
                     if curv is None:
                         curv = _lowest(H, Hd)

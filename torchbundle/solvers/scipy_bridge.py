@@ -129,6 +129,8 @@ def _scipy(model, q0, *, gtol, max_iter, time_limit, history_size, callback, on_
     except KeyboardInterrupt as exc:
         _attach_partial(exc, model, tracker, q0, it[0], t0, "scipy", history)
         raise
+    if tracker.best_q is not None and (not history or history[-1] != tracker.best_e):
+        history.append(tracker.best_e)  # the state returned (the converging evaluation comes after the last callback)
     return _finish(model, tracker, q0, converged, it[0], t0, message, "scipy", history, on_nonfinite,
                    hit_max_iter=it[0] >= max_iter)
 
