@@ -18,7 +18,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import common  # noqa: E402,F401  (threads first)
 
-BENCHMARKS = ("eval", "batched", "sweep", "pareto", "scaling", "peer")
+BENCHMARKS = ("eval", "batched", "sweep", "pareto", "scaling", "peer", "solver")
 
 
 def main(argv=None) -> int:
@@ -48,6 +48,9 @@ def main(argv=None) -> int:
         elif name == "peer":
             import peer
             peer.main(a.quick)
+        elif name == "solver":
+            import solver
+            solver.main(a.quick, cap=20.0 if a.quick else 60.0)
         print(f"\n({name}: {time.perf_counter() - t:.0f} s; results in {common.RESULTS})", flush=True)
     return 0
 

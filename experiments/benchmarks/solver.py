@@ -33,8 +33,8 @@ from common import save, table
 def thesis_scenes():
     from hydra import compose, initialize_config_dir
 
-    from torchbundle import cli
-    from torchbundle import config as _config
+    from torchbundle.app import cli
+    from torchbundle.app import config as _config
 
     _config.register()
     names = sorted(p.stem for p in (cli.CONF_DIR / "experiment" / "thesis").glob("*.yaml"))
@@ -137,7 +137,7 @@ def saddle() -> list:
 
 def float32(scenes) -> dict:
     name, cfg, m64 = next(s for s in scenes if s[0] == "fig8_3_torsional")
-    from torchbundle import cli
+    from torchbundle.app import cli
     m32 = cli.build_model(cfg, dtype=torch.float32)
     q0 = m64.initial_state(int(cfg.seed))
     w64, r64 = timed(m64, q0, method="auto", gtol=1e-10)
@@ -151,7 +151,7 @@ def float32(scenes) -> dict:
 def grid() -> list:
     from hydra import compose, initialize_config_dir
 
-    from torchbundle import cli
+    from torchbundle.app import cli
     out = []
     with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
         base = compose(config_name="config", overrides=["lattice=axisymmetric"])
