@@ -39,7 +39,7 @@ def test_single_filament_path_across_the_euler_load():
     p_cross = loads[0] + lam[0] / r
     assert p_cross == pytest.approx(PCR, rel=2e-3)
     # the buckled states are stable (their rotation about the axis is a zero mode)
-    assert all(s.eigenvalues[0] > -1e-6 for s in up[2:])
+    assert all(s.status == "converged" for s in up[2:])  # certified: lowest eigenvalue > -1e-8 max|H_ii|
     assert up[2].retries >= 1  # the straight start had to escape along the buckling mode
     # the pinned elastica's end shortening at P/P_cr_n (measured: 3% at n = 24, falling as O(1/n²))
     from torchbundle.app.jobs import elastica_shortening

@@ -28,7 +28,7 @@ WAIT = 240  # s: the most any wait below may take on a loaded machine before the
 def make_cfg(*overrides):
     from hydra import compose, initialize_config_dir
 
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
         return compose(config_name="config", overrides=list(overrides))
@@ -100,7 +100,7 @@ KILLED_WRITER = textwrap.dedent("""
     import numpy as np
     sys.path.insert(0, sys.argv[1])
     from test_faults import make_cfg
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     outdir, ready = Path(sys.argv[2]), Path(sys.argv[3])
 
@@ -121,7 +121,7 @@ def test_kill_9_mid_write_then_rerun_resumes(tmp_path):
     summary.json is gone (removed before any output is rewritten), so the
     folder reads as incomplete; a rerun of the same config redoes it to the
     same bits, and the run after that finds it complete and skips it."""
-    from torchbundle import cli
+    from torchbundle.app import cli
 
     out = tmp_path / "scene"
     cfg = make_cfg(*TINY)

@@ -236,6 +236,7 @@ def test_compiled_energies_and_gradients_equal_eager(kind):
     assert np.isfinite(hv).all()
 
 
+@pytest.mark.slow  # ~100 s: several inductor compiles
 def test_compiled_graph_follows_coefficients_settings_and_terms():
     """tb.compile's traced graph takes the model's buffers as inputs at every
     call: a coefficient changed in place or replaced needs no retrace and is
@@ -274,7 +275,9 @@ def test_compiled_graph_follows_coefficients_settings_and_terms():
     assert agree() != e_signed  # some tetrahedra are inverted at this amplitude
     assert len(graphs) - start == traced + 1
     for m in (eager, compiled):
-        m.terms[0] = tb.Bending(2.0, 5.0).to(torch.float64)
+        b = tb.Bending(2.0, 5.0).to(torch.float64)
+        b.set_scaling(m.scaling)  # as Model sets it on its own terms (a setting: part of the structure)
+        m.terms[0] = b
     agree()  # the same structure as before the setting changed: its graph again
     assert len(graphs) - start == traced + 1
     twin = copy.deepcopy(compiled)

@@ -192,6 +192,7 @@ def test_analysis_measures_and_render(tmp_path):
     assert paths["png"].stat().st_size > 1000
 
 
+@pytest.mark.slow  # ~45 s: composes and solves the measured cross-section
 def test_cross_section_experiment_builds_from_its_config(tmp_path):
     from hydra import compose, initialize_config_dir
 
