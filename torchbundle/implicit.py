@@ -267,17 +267,12 @@ class HessianSolver:
                 f"flat direction, pass nullspace='project' (dense only)", lam)
 
     def _colours(self) -> torch.Tensor:
-        lat = self.model.lattice
-        F = lat.num_filaments
-        nbr = [set() for _ in range(F)]
-        for a, b in lat.pairs.tolist():
-            nbr[a].add(b)
-            nbr[b].add(a)
-        for cell in lat.cells.tolist():
-            for a in cell:
-                for b in cell:
-                    if a != b:
-                        nbr[a].add(b)
+        """A distance-1 colouring of the filaments (lattice neighbours differ):
+        enough for the diagonal blocks the preconditioner needs."""
+        from .solvers.hessian import filament_graph
+
+        nbr = filament_graph(self.model.lattice)
+        F = len(nbr)
         colour = [-1] * F
         for f in range(F):
             used = {colour[g] for g in nbr[f]}
