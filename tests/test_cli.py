@@ -76,10 +76,13 @@ def test_every_group_option_composes_and_builds(lattice, bc, points_csv):
         assert model.lattice.kind == {"hexagonal": "triangulated"}.get(lattice, lattice)
 
 
-@pytest.mark.parametrize("experiment", _experiments() or [None])
+def test_the_experiment_configs_are_found():
+    """The parametrised test below would silently run no case if the packaged configs moved."""
+    assert len(_experiments()) >= 20, CONF / "experiment"
+
+
+@pytest.mark.parametrize("experiment", _experiments())
 def test_every_experiment_composes_and_builds(experiment, monkeypatch):
-    if experiment is None:
-        pytest.skip("no configs in conf/experiment yet")
     # Experiments may place terms from their own folder (run with PYTHONPATH=experiments/<name>).
     for d in sorted((ROOT / "experiments").glob("*/")):
         monkeypatch.syspath_prepend(str(d))
