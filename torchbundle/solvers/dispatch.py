@@ -23,7 +23,7 @@ from .certify import escape as _escape
 from .hessian import HessianAssembler
 from .lbfgs import _torch_lbfgs
 from .newton import newton
-from .result import NonFiniteError, Result, _stack, _unbatch
+from .result import NonFiniteError, Result, _scene, _stack, _unbatch
 from .scipy_bridge import _scipy, _scipy_batch
 
 METHODS = ("auto", "newton", "lbfgs", "scipy", "batched")
@@ -362,10 +362,7 @@ def _batch(model, q0, method, kw, opts) -> Result:
 
 
 def _unbatch_scene(res: Result, s: int) -> Result:
-    return Result(q=res.q[s], energy=res.energy[s], energies={k: v[s] for k, v in res.energies.items()},
-                  grad_rms=res.grad_rms[s], converged=res.converged[s], iterations=res.iterations[s],
-                  evaluations=res.evaluations, wall_time=res.wall_time, message=_scene_message(res, s),
-                  method=res.method, history=res.history[s] if isinstance(res.history[0], list) else [])
+    return _scene(res, s, _scene_message(res, s))
 
 
 def _scene_message(res, s):

@@ -129,11 +129,18 @@ def _stack(results: list[Result], method: str, t0: float) -> Result:
                   stable=opt("stable"), stages=[r.stages for r in results])
 
 
+def _scene(res: Result, s: int, message: str | None = None) -> Result:
+    """Scene ``s`` of a batch result as a one-scene result."""
+    pick = lambda v: None if v is None else v[s]  # noqa: E731
+    hist = res.history[s] if res.history and isinstance(res.history[0], list) else []
+    stages = res.stages[s] if res.stages and isinstance(res.stages[0], list) else list(res.stages)
+    return Result(q=res.q[s], energy=res.energy[s], energies={k: v[s] for k, v in res.energies.items()},
+                  grad_rms=res.grad_rms[s], converged=res.converged[s], iterations=res.iterations[s],
+                  evaluations=res.evaluations, wall_time=res.wall_time,
+                  message=res.message if message is None else message, method=res.method, history=hist,
+                  min_eigenvalue=pick(res.min_eigenvalue), stable=pick(res.stable), stages=stages)
+
+
 def _unbatch(res: Result) -> Result:
     """The one scene of a batch of one."""
-    pick = lambda v: None if v is None else v[0]  # noqa: E731
-    return Result(q=res.q[0], energy=res.energy[0], energies={k: v[0] for k, v in res.energies.items()},
-                  grad_rms=res.grad_rms[0], converged=res.converged[0], iterations=res.iterations[0],
-                  evaluations=res.evaluations, wall_time=res.wall_time, message=res.message, method=res.method,
-                  history=res.history[0], min_eigenvalue=pick(res.min_eigenvalue), stable=pick(res.stable),
-                  stages=res.stages[0] if res.stages and isinstance(res.stages[0], list) else list(res.stages))
+    return _scene(res, 0)
