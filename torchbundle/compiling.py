@@ -207,14 +207,25 @@ def _marker(model: Model, shape, dtype, device):
     return Path(cache_dir()) / "torchbundle" / key
 
 
+def in_process(model: Model, shape=None) -> bool:
+    """Whether a traced graph of ``model``'s structure for states of ``shape``
+    (default: one scene) is already in this process: compiling a copy then
+    costs nothing (no trace, no inductor)."""
+    shape = tuple(model.state_shape if shape is None else shape)
+    st = structure(model)
+    return any(isinstance(k, tuple) and len(k) > 1 and k[0][0] == st and tuple(k[1]) == shape for k in _GRAPHS)
+
+
 def is_warm(model: Model, shape=None) -> bool:
     """Whether compiling ``model`` for states of ``shape`` (default: one scene)
     is cheap now: a graph of its structure and shape is already in this
-    process, or an earlier process compiled it into inductor's on-disk cache."""
-    shape = tuple(model.state_shape if shape is None else shape)
-    st = structure(model)
-    if any(isinstance(k, tuple) and len(k) > 1 and k[0][0] == st and tuple(k[1]) == shape for k in _GRAPHS):
+    process (:func:`in_process`), or an earlier process compiled it into
+    inductor's on-disk cache. The second still costs a trace and a cache
+    load in the new process: 13 s for the thesis's axisymmetric bundle
+    (experiments/benchmarks/README.md, section 7), the first nothing."""
+    if in_process(model, shape):
         return True
+    shape = tuple(model.state_shape if shape is None else shape)
     try:
         return _marker(model, shape, model.dtype, model.device).exists()
     except Exception:  # noqa: BLE001  no cache directory: not warm

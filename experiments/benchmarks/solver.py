@@ -11,6 +11,9 @@ default method, and its speed against eager torch L-BFGS, same process.
 (c) The pinned column at 4 P_cr from a first-mode imperfection (n = 32):
     where each method ends and its certificate.
 (d) float32 fig8_3: node distance of the float32 auto solve from the float64 minimum.
+(a') the same 15 scenes with ``auto`` again, after one compile of each
+    distinct structure in this process (timed): its L-BFGS stage then runs
+    compiled (section 7 of the README).
 (e) --grid: the phase-diagram grid (N_x 0..0.8 x N_p 0..0.2, 45 scenes) with
     auto to 1e-8, scene by scene.
 
@@ -94,8 +97,47 @@ def thesis(quick: bool, cap: float) -> dict:
     trows = [dict(scene=r["scene"], **{k: f"{r[k]['wall_s']:.2f} {r[k]['status']}" for k in med}) for r in rows]
     print(table(trows, list(trows[0])))
     print(f"  medians {med}; auto speed-up {summary['speedup_1e5']:.2f}x at 1e-5, {summary['speedup_1e8']:.2f}x at "
-          f"1e-8 (L-BFGS reached 1e-8 in {reached}/{len(rows)} within {cap:.0f} s)")
-    return dict(rows=rows, summary=summary)
+          f"1e-8 (L-BFGS reached 1e-8 in {reached}/{len(rows)} within {cap:.0f} s)", flush=True)
+    warm = warm_pass(scenes, rows, med)
+    return dict(rows=rows, summary=summary, warm=warm)
+
+
+def warm_pass(scenes, rows, med) -> dict:
+    """auto again, once a graph of each scene's structure is in the process.
+
+    Each distinct structure is compiled once (tb.compile on a copy, one
+    energy-and-gradient call), timed; then ``auto`` finds the graph at hand
+    (tb.compiling.in_process) and runs its L-BFGS stage compiled. This is
+    the case of a sweep, a continuation or a phase diagram, where many
+    scenes share a structure; the compile times say what the first scene of
+    each structure pays."""
+    import copy
+
+    from torchbundle.compiling import in_process
+    compiles = []
+    for name, cfg, model in scenes:
+        if not in_process(model):
+            t = time.perf_counter()
+            tb.compile(copy.deepcopy(model)).energy_and_grad(model.initial_state(int(cfg.seed)))
+            compiles.append(dict(scene=name, compile_s=time.perf_counter() - t))
+            print(f"  compiled the structure of {name} in {compiles[-1]['compile_s']:.1f} s", flush=True)
+    for (name, cfg, model), row in zip(scenes, rows):
+        q0 = model.initial_state(int(cfg.seed))
+        for key, gtol in (("auto_warm_1e-5", 1e-5), ("auto_warm_1e-8", 1e-8)):
+            wall, r = timed(model, q0, method="auto", gtol=gtol)
+            row[key] = record(wall, r)
+        print(f"  {name:<24s} warm auto 1e-5 {row['auto_warm_1e-5']['wall_s']:6.2f} s {row['auto_warm_1e-5']['status']}"
+              f" {row['auto_warm_1e-5']['stages']} | 1e-8 {row['auto_warm_1e-8']['wall_s']:6.2f} s "
+              f"{row['auto_warm_1e-8']['status']} gRMS {row['auto_warm_1e-8']['grad_rms']:.1e}", flush=True)
+    wmed = {k: statistics.median(r[k]["wall_s"] for r in rows) for k in ("auto_warm_1e-5", "auto_warm_1e-8")}
+    total = sum(c["compile_s"] for c in compiles)
+    out = dict(compiles=compiles, compile_total_s=total, median_s=wmed,
+               speedup_1e5=med["lbfgs_1e-5"] / wmed["auto_warm_1e-5"],
+               speedup_1e8=med["lbfgs_1e-8"] / wmed["auto_warm_1e-8"],
+               certified_1e8=f"{sum(r['auto_warm_1e-8']['status'] == 'converged' for r in rows)}/{len(rows)}")
+    print(f"  warm medians {wmed}: {out['speedup_1e5']:.2f}x at 1e-5, {out['speedup_1e8']:.2f}x at 1e-8 against "
+          f"eager L-BFGS; {len(compiles)} structures compiled in {total:.0f} s", flush=True)
+    return out
 
 
 def filaments(cap: float) -> list:

@@ -177,27 +177,46 @@ def _implicit(model, q0, kw) -> Result:
 
 
 # -- auto -------------------------------------------------------------------
-# Measured in experiments/benchmarks/README.md ("Solver"): below this many
-# Hessian-vector products per assembly, Newton from the start beats L-BFGS to
-# every tolerance; above it, L-BFGS takes the solve to SWITCH_GTOL and Newton
-# finishes (a few quadratic steps), since one assembly costs as much as
-# hundreds of L-BFGS iterations.
-NEWTON_WORK = 200_000   # products x unknowns of one assembly
+# Measured in experiments/benchmarks/README.md (section 7, "The solver"):
+# below NEWTON_WORK Hessian-vector products x unknowns per assembly, Newton
+# from the start beats eager L-BFGS to every tolerance; above it, L-BFGS takes
+# the solve to SWITCH_GTOL and Newton finishes (a few quadratic steps), since
+# one assembly costs as much as hundreds of eager L-BFGS iterations. A
+# compiled evaluation is 6-10x cheaper than an eager one, so where the
+# compile costs nothing (its graph is in this process already) L-BFGS goes
+# first above NEWTON_WORK_COMPILED: on the thesis's axisymmetric bundle
+# (216 x 600 = 1.3e5) compiled L-BFGS to 1e-5 took 0.76 s against Newton's
+# 5.8 s; on a single filament of n = 56 (112 x 112 = 1.3e4) Newton took
+# 0.15 s, and L-BFGS stalls on its stiff clamp.
+NEWTON_WORK = 200_000          # products x unknowns of one assembly
+NEWTON_WORK_COMPILED = 50_000  # the same, when a compiled graph of the model is at hand
 SWITCH_GTOL = 1e-5
+
+
+def _compiled_at_hand(model: Model) -> bool:
+    from ..compiling import in_process, is_compiled
+
+    return is_compiled(model) or in_process(model)
 
 
 def auto_plan(model: Model, gtol: float) -> list[tuple[str, float]]:
     """The stages ``auto`` runs for one scene of ``model``: ``[(method, gtol), ...]``.
 
-    * ``[("newton", gtol)]`` when one assembly of the exact Hessian costs at
-      most ``NEWTON_WORK`` (products x unknowns): single filaments up to
-      n ~ 300, small bundles;
+    With ``work`` = products x unknowns of one Hessian assembly:
+
+    * ``[("newton", gtol)]`` when ``work <= NEWTON_WORK_COMPILED``, or when
+      ``work <= NEWTON_WORK`` and no compiled graph of the model is at hand
+      (the model is not compiled and its structure was not compiled in this
+      process): single filaments up to n ~ 110 always, and up to n ~ 220
+      and the thesis's axisymmetric bundle when eager;
     * ``[("lbfgs", max(gtol, SWITCH_GTOL)), ("newton", gtol)]`` otherwise (the
-      Newton stage only when ``gtol < SWITCH_GTOL``, or when L-BFGS stops short).
+      Newton stage only when ``gtol < SWITCH_GTOL``, or when L-BFGS stops
+      short). :func:`_auto_model` decides whether that L-BFGS runs compiled.
     """
     one = model if model.batch_size() is None else model.select(0)
     asm = HessianAssembler(one)
-    if asm.num_products * asm.N <= NEWTON_WORK:
+    work = asm.num_products * asm.N
+    if work <= NEWTON_WORK_COMPILED or (work <= NEWTON_WORK and not _compiled_at_hand(one)):
         return [("newton", gtol)]
     return [("lbfgs", max(gtol, SWITCH_GTOL)), ("newton", gtol)]
 
@@ -206,11 +225,12 @@ def _auto_model(model: Model, plan) -> tuple[Model, str]:
     """The model and the L-BFGS method ``auto``'s first stage runs on.
 
     A compiled evaluation of a bundle is 6-10x faster than an eager one
-    (experiments/benchmarks/README.md), but a cold compile costs tens of
-    seconds, more than an eager solve of a thesis scene. So ``auto``
-    compiles (a copy: the caller's model is left as it is) only when it is
-    cheap: the model is compiled already, or its structure and shape were
-    compiled before, in this process or into inductor's on-disk cache
+    (experiments/benchmarks/README.md), but a cold compile costs minutes on
+    this machine (118-137 s for the thesis bundles, section 7), more than an
+    eager solve of a thesis scene. So ``auto`` compiles (a copy: the
+    caller's model is left as it is) only when it is cheap: the model is
+    compiled already, or its structure and shape were compiled before, in
+    this process or into inductor's on-disk cache
     (:func:`torchbundle.compiling.is_warm`). A compiled model runs SciPy's
     L-BFGS-B, whose evaluations take the traced energy-and-gradient graph;
     an eager one torch's L-BFGS."""
