@@ -50,39 +50,46 @@ def first_mode_start(n: int, amplitude: float = 0.01, L: float = 1.0) -> torch.T
 
 
 def torchbundle_column(n: int, gtol: float = 1e-5, seed: int | str = 0, method: str = "scipy", B=1.0, L=1.0,
-                       c3=1e4, compiled: bool = False, history_size: int = 10, coordinates: str = "edges") -> dict:
+                       c3=1e4, compiled: bool = False, history_size: int = 10, coordinates: str = "edges",
+                       certify: bool = False) -> dict:
     """One filament, pinned at both ends (node 0 fixed, end node held on the axis
     by the Pinned penalty), axial load 1.1·π²B/L², from a random start
-    (``seed`` an int) or from the first-mode imperfection (``seed="mode"``)."""
+    (``seed`` an int) or from the first-mode imperfection (``seed="mode"``).
+    ``certify=False`` for the L-BFGS rows, as they were measured before
+    results carried a certificate; ``method="auto"`` rows certify, as a user
+    gets them."""
     t0 = time.perf_counter()
     model = tb.Model(tb.CartesianLattice(1, 1, n, L), [tb.Bending(B, B), tb.AxialLoad(RATIO * math.pi ** 2 * B / L ** 2)],
                      boundary=tb.Pinned(c3))
     if compiled:
         tb.compile(model)
     q0 = first_mode_start(n, L=L) if seed == "mode" else model.initial_state(seed)
-    res = tb.minimize(model, q0, method=method, gtol=gtol, history_size=history_size, coordinates=coordinates)
+    res = tb.minimize(model, q0, method=method, gtol=gtol, history_size=history_size, coordinates=coordinates,
+                      certify=certify)
     wall = time.perf_counter() - t0
     end = model.positions(res.q)[0, -1]
     short = (L - float(end[0])) / L
     exact = elastica_shortening(RATIO)
-    name = (f"torchbundle {method}" + (" compiled" if compiled else "") + (" joints" if coordinates == "joints" else "")
+    name = (f"torchbundle {method}" + (" certified" if certify else "") + (" compiled" if compiled else "") + (" joints" if coordinates == "joints" else "")
             + (f" m={history_size}" if history_size != 10 else ""))
     return dict(solver=name, n=n, wall_s=wall, shortening=short, exact=exact, history_size=history_size, c3=c3,
                 coordinates=coordinates, start="mode" if seed == "mode" else "random",
                 rel_error=abs(short / exact - 1), end_offset=float(end[1:].norm()) / L,
-                converged=bool(res.converged), evaluations=res.evaluations)
+                converged=bool(res.converged), evaluations=res.evaluations, status=res.status)
 
 
 def seed_spread(n: int, history_size: int, seeds=range(10), coordinates: str = "edges", c3: float = 1e4,
-                compiled: bool = True) -> dict:
+                compiled: bool = True, method: str = "scipy") -> dict:
     """The solve from each of ``seeds`` (ints: random starts; ``"mode"``: the
     first-mode start, repeated): median wall time, evaluations, and how many
     ended within 1% (the straight column is a saddle that L-BFGS can stop at)."""
-    runs = [torchbundle_column(n, seed=s, compiled=compiled, history_size=history_size, coordinates=coordinates, c3=c3)
+    runs = [torchbundle_column(n, seed=s, compiled=compiled, history_size=history_size, coordinates=coordinates, c3=c3,
+                               method=method, certify=method == "auto")
             for s in seeds]
     walls = sorted(r["wall_s"] for r in runs)
     evals = sorted(r["evaluations"] for r in runs)
-    return dict(n=n, history_size=history_size, coordinates=coordinates, c3=c3, compiled=compiled, seeds=len(runs),
+    return dict(n=n, method=method, history_size=history_size, coordinates=coordinates, c3=c3, compiled=compiled,
+                seeds=len(runs), certified=sum(r["status"] == "converged" for r in runs) if method == "auto" else None,
                 median_wall_s=walls[len(walls) // 2], median_evaluations=evals[len(evals) // 2],
                 min_evaluations=evals[0], max_evaluations=evals[-1],
                 within_1pct=sum(r["rel_error"] <= 0.01 for r in runs),
@@ -202,7 +209,9 @@ def main(quick: bool = False) -> dict:
                    dict(compiled=True, history_size=20, coordinates="edges"),
                    dict(compiled=False, history_size=10, coordinates="joints"),
                    dict(compiled=True, history_size=10, coordinates="joints"),
-                   dict(compiled=True, history_size=20, coordinates="joints")]
+                   dict(compiled=True, history_size=20, coordinates="joints"),
+                   # the default method, with its certificate (Newton on a single filament)
+                   dict(compiled=False, history_size=10, coordinates="edges", method="auto")]
         for cfg in configs:
             for start in ("random", "mode"):
                 # the mode start is deterministic: the median of 5 repeats of it
@@ -221,7 +230,7 @@ def main(quick: bool = False) -> dict:
     print(f"\ntorchbundle, SciPy L-BFGS-B to gtol 1e-5, Pinned({C3:g}); random: median of {len(seeds)} seeds, "
           f"mode: median of 5 repeats; speed-up against PyElastica from the same kind of start "
           f"(first_call_wall_s includes compiling):")
-    print(table(rows, ["n", "start", "coordinates", "compiled", "history_size", "median_wall_s", "median_evaluations",
+    print(table(rows, ["n", "start", "method", "coordinates", "compiled", "certified", "history_size", "median_wall_s", "median_evaluations",
                        "min_evaluations", "max_evaluations", "within_1pct", "max_end_offset", "speedup_vs_pyelastica",
                        "first_call_wall_s"],
                 {"median_wall_s": ".4f", "speedup_vs_pyelastica": ".0f", "max_end_offset": ".1e",
