@@ -221,7 +221,7 @@ def is_warm(model: Model, shape=None) -> bool:
     is cheap now: a graph of its structure and shape is already in this
     process (:func:`in_process`), or an earlier process compiled it into
     inductor's on-disk cache. The second still costs a trace and a cache
-    load in the new process: 13 s for the thesis's axisymmetric bundle
+    load in the new process: 13 s for the thesis's Cartesian 5 x 5 bundle
     (experiments/benchmarks/README.md, section 7), the first nothing."""
     if in_process(model, shape):
         return True

@@ -184,7 +184,7 @@ def _implicit(model, q0, kw) -> Result:
 # one assembly costs as much as hundreds of eager L-BFGS iterations. A
 # compiled evaluation is 6-10x cheaper than an eager one, so where the
 # compile costs nothing (its graph is in this process already) L-BFGS goes
-# first above NEWTON_WORK_COMPILED: on the thesis's axisymmetric bundle
+# first above NEWTON_WORK_COMPILED: on the thesis's Cartesian 5 x 5 bundle
 # (216 x 600 = 1.3e5) compiled L-BFGS to 1e-5 took 0.76 s against Newton's
 # 5.8 s; on a single filament of n = 56 (112 x 112 = 1.3e4) Newton took
 # 0.15 s, and L-BFGS stalls on its stiff clamp.
@@ -208,7 +208,7 @@ def auto_plan(model: Model, gtol: float) -> list[tuple[str, float]]:
       ``work <= NEWTON_WORK`` and no compiled graph of the model is at hand
       (the model is not compiled and its structure was not compiled in this
       process): single filaments up to n ~ 110 always, and up to n ~ 220
-      and the thesis's axisymmetric bundle when eager;
+      and the thesis's Cartesian 5 x 5 bundle when eager;
     * ``[("lbfgs", max(gtol, SWITCH_GTOL)), ("newton", gtol)]`` otherwise (the
       Newton stage only when ``gtol < SWITCH_GTOL``, or when L-BFGS stops
       short). :func:`_auto_model` decides whether that L-BFGS runs compiled.
