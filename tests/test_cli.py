@@ -472,3 +472,22 @@ def test_multirun_submitit_local(tmp_path):
                "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=5", timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
     assert len(list(sweep.rglob("summary.json"))) == 2
+
+
+def test_solver_compile_compiles_the_model_before_the_solve(monkeypatch):
+    """solver.compile=true hands the model to tb.compile before the solve (then
+    auto finds it compiled); the default leaves it eager."""
+    import torchbundle.compiling as compiling
+    seen = []
+    monkeypatch.setattr(compiling, "compile", lambda m: seen.append(m) or m)
+    cfg = make_cfg(*TINY, "render=off")
+    assert cfg.solver.compile is False
+    model = cli.build_model(cfg)
+    cli.solve_scene(cfg, model)
+    assert seen == []
+    cfg = make_cfg(*TINY, "render=off", "solver.compile=true")
+    model = cli.build_model(cfg)
+    res = cli.solve_scene(cfg, model)
+    assert seen == [model] and bool(res.converged)
+    with pytest.raises(Exception, match="compile"):
+        make_cfg(*TINY, "solver.compile=maybe")

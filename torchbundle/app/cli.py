@@ -351,6 +351,15 @@ def solve_scene(cfg, model: Model | None = None, q0: torch.Tensor | None = None,
         callback = ProgressLog(s.get("log_every", 1000), s.get("log_seconds", 5.0))
     method = library_method(s.method)
     shown = method
+    if bool(s.get("compile", False)):
+        from .. import compiling
+
+        if not compiling.is_compiled(model):
+            log.info("compiling the energy (solver.compile=true): %s", "its graph is in this process already"
+                     if compiling.in_process(model) else "the first scene of this structure pays the compile "
+                     "(about a minute cold, seconds from inductor's disk cache)")
+            compiling.compile(model)
+        shown = f"{method} (compiled)"
     log.info("solving %s: %s lattice, F=%d, n=%d, terms %s, method %s, gtol %g", cfg.get("name", "scene"),
              model.lattice.kind, model.lattice.num_filaments, model.lattice.n,
              [t.name for t in model.terms], shown, s.gtol)

@@ -193,7 +193,9 @@ class SolverConfig:
     progress is logged (every ``log_every`` iterations or ``log_seconds``).
     ``time_limit``: none by default (a run is never cut short by the clock
     unless asked). ``certify``/``escape``: the certificate and the saddle
-    escape of :func:`torchbundle.minimize`."""
+    escape of :func:`torchbundle.minimize`. ``compile``: run the energy
+    through :func:`torchbundle.compile` (then ``auto`` runs its L-BFGS stage
+    compiled)."""
 
     method: SolverMethod = SolverMethod.auto
     gtol: float = 1e-5
@@ -206,6 +208,10 @@ class SolverConfig:
     log_seconds: float = 5.0
     certify: bool = True  # min_eigenvalue and stable in summary.json (docs/solvers.md)
     escape: bool = True  # a saddle is pushed along its negative mode and solved again
+    # tb.compile the model before the solve: the first scene of a structure pays
+    # the compile (about a minute cold, ~13 s from inductor's disk cache), later
+    # scenes of a sweep in the same process reuse the graph (docs/solvers.md, "auto")
+    compile: bool = False
 
 
 @dataclass
