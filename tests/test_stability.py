@@ -193,6 +193,59 @@ def test_float32_fold_that_overflows_is_a_clear_error():
     assert torch.equal(info.value.result.q, q0) and not bool(info.value.result.converged)
 
 
+def float32_bundle(c2=4.0, nx=0.3, n=3, dtype=F32):
+    lat = tb.AxisymmetricLattice(3, 8, n, 1.4)
+    terms = [tb.Bending(0.01, 0.1), tb.Springs(0.07), tb.NonOverlap(1e-3, c2), tb.AxialLoad(nx),
+             tb.RadialPinchLoad(0.05)]
+    return tb.Model(lat, terms, boundary=[tb.Clamped(100.0), tb.Pinned(100.0)], dtype=dtype)
+
+
+def test_float32_lbfgs_reaches_the_float64_minimum():
+    """Near a float32 minimum the energy's rounding is larger than a step's
+    decrease, so torch's strong-Wolfe line search fails on noise: the solve
+    used to stop at gradient RMS 1.0e-4 ("the line search could make no
+    progress") where SciPy reached 2.1e-6. The polish goes on, accepting on
+    the slope within the energy's resolution, and converges (measured 1.3e-6,
+    6e-8 from the float64 minimum's nodes)."""
+    m64, m32 = float32_bundle(dtype=F64), float32_bundle()
+    r64 = tb.minimize(m64, m64.initial_state(0), method="newton", gtol=1e-10)
+    r32 = tb.minimize(m32, m64.initial_state(0).float(), method="lbfgs", gtol=3e-6)
+    assert bool(r32.converged), r32.message
+    assert_clean_outcome(r32, m32)
+    assert (m64.positions(r64.q) - m32.positions(r32.q).double()).abs().max().item() < 1e-5
+
+
+def test_float32_lbfgs_stops_at_its_floor_and_says_so():
+    """Below the float32 floor (gtol 1e-9), the polish stops where no step
+    betters the state, not converged, with the gradient it reached (measured
+    8e-7, where torch's own L-BFGS stopped at 1.0e-4)."""
+    m32 = float32_bundle()
+    res = tb.minimize(m32, m32.initial_state(0), method="lbfgs", gtol=1e-9)
+    assert not bool(res.converged) and res.message.startswith("stopped:"), res.message
+    assert res.grad_rms.item() < 1e-5
+    assert_clean_outcome(res, m32)
+
+
+def test_float32_lbfgs_goes_on_past_a_trial_whose_gradient_overflows(monkeypatch):
+    """Float32, NonOverlap c2 = 100 (exp(100) overflows), N_x = 3: the 12th
+    evaluation is a trial with E = 6e31 and a finite gradient of 9e33, whose
+    square (3e68) overflows. torch's line search turned it into a NaN step and
+    every later trial was NaN: the solve stopped at E = -0.23 ("trial steps
+    ... non-finite", 124 evaluations) where SciPy goes on to -8.7 in 60
+    iterations. Such a trial is rejected now, like a non-finite one."""
+    import torchbundle.solvers.lbfgs as lbfgs
+
+    usable, verdicts = lbfgs._usable, []
+    monkeypatch.setattr(lbfgs, "_usable", lambda g: verdicts.append(usable(g)) or verdicts[-1], raising=False)
+    model = float32_bundle(c2=100.0, nx=3.0, n=4)
+    res = tb.minimize(model, model.initial_state(1, amplitude=0.1), method="lbfgs", max_iter=60,
+                      on_nonfinite="return")
+    assert res.message == "reached max_iter=60 (gradient RMS above gtol)", res.message
+    assert res.energy.item() < -5.0  # measured -8.3
+    assert_clean_outcome(res, model)
+    assert False in verdicts  # the overflowing trial happened
+
+
 # ---------------------------------------------------------------------------
 # Inverted tetrahedra: the penalty's linear continuation
 # ---------------------------------------------------------------------------

@@ -32,6 +32,20 @@ class _Tracker:
         self.nonfinite = 0
         self.last_nonfinite = 0  # the evaluation number of the latest non-finite one
         self.timed_out = False
+        self.noise = 0.0  # the energy's float resolution, once a solver sets it (:meth:`set_noise`)
+        self.low_e = math.inf
+        self.best_gg = math.inf
+
+    def set_noise(self, noise: float) -> None:
+        """From now on, energies within ``noise`` of the lowest one seen
+        count as equal, and among them the state with the smallest gradient
+        is the best. Near a float32 minimum the energy stops resolving
+        states (its rounding is larger than its changes) while the gradient
+        still does; without this the best state would be whichever rounding
+        came out lowest, with a gradient far above the one reached."""
+        self.noise = float(noise)
+        self.low_e = self.best_e
+        self.best_gg = math.inf if self.best_g is None else float((self.best_g.double() ** 2).sum())
 
     def reject(self) -> None:
         """Count a non-finite evaluation; its state is never stored."""
@@ -52,7 +66,15 @@ class _Tracker:
         self.evals += 1
         ef = float(e.detach())
         if math.isfinite(ef) and bool(torch.isfinite(g).all()):
-            if ef <= self.best_e:
+            if self.noise > 0:
+                gg = float((g.detach().double() ** 2).sum())
+                self.low_e = min(self.low_e, ef)
+                better = self.best_e > self.low_e + self.noise or (ef <= self.low_e + self.noise and gg < self.best_gg)
+                if better:
+                    self.best_gg = gg
+            else:
+                better = ef <= self.best_e
+            if better:
                 self.best_q, self.best_e, self.best_g = q.detach().clone(), ef, g.detach().clone()
             if float(grad_rms(g)) <= self.gtol:
                 self.best_q, self.best_e, self.best_g = q.detach().clone(), ef, g.detach().clone()
