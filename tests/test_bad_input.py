@@ -13,6 +13,7 @@ atomic writes) and a resume over a damaged result
 (``tests/test_stability.py::test_resume_redoes_a_scene_whose_result_is_damaged``).
 """
 import math
+import re
 
 import numpy as np
 import pytest
@@ -388,6 +389,82 @@ def test_numpy_scalars_are_accepted_wherever_python_numbers_are():
     q = model.initial_state(np.int64(2), amplitude=np.float32(0.25))
     assert model.energy(q).item() == pytest.approx(plain.energy(plain.initial_state(2, 0.25)).item(), rel=1e-12)
     assert tb.Containment(1.0, margin=np.float32(0.0)).margin == 0.0
+
+
+class _Built(Exception):
+    """Raised by a ``build`` callback: the arguments before it were accepted."""
+
+
+def _build(load):
+    raise _Built(load)
+
+
+def _numeric_arguments():
+    """Every numeric argument outside the lattices and terms (issue 16 item 11):
+    ``name -> call(value)``. Each call either returns, or raises ``_Built``
+    once its checks are passed (``build`` is called only after them)."""
+    from torchbundle import implicit, stability, twist
+    from torchbundle.analysis import Thresholds
+    from torchbundle.continuation import seed_consistency
+    from torchbundle.solvers.batched import batched_lbfgs
+
+    column = tb.Model(tb.CartesianLattice(1, 1, 4, 1.0), [tb.Bending(1.0, 1.0), tb.AxialLoad(1.0)], [tb.Pinned(1e3)])
+    q = column.reference_state()
+    target = torch.zeros(3)
+    return {
+        "k": lambda v: stability.lowest_eigenvalues(column, q, k=v),
+        "tol": lambda v: stability.lowest_eigenvalues(column, q, tol=v),
+        "lo": lambda v: stability.critical_load(_build, v, 20.0),
+        "hi": lambda v: stability.critical_load(_build, -1.0, v),
+        "rtol": lambda v: stability.critical_load(_build, 1.0, 20.0, rtol=v),
+        "loads[0]": lambda v: tb.continuation(_build, [v], q),
+        "eigs": lambda v: tb.continuation(_build, [1.0], q, eigs=v),
+        "jump": lambda v: tb.continuation(_build, [1.0], q, jump=v),
+        "hysteresis_tol": lambda v: tb.continuation(_build, [1.0], q, hysteresis_tol=v),
+        "level": lambda v: seed_consistency(_build, [1.0], [0], level=v),
+        "seeds[0]": lambda v: seed_consistency(_build, [1.0], [v]),
+        "thresholds: buckle": lambda v: Thresholds(buckle=v),
+        "max_dense": lambda v: implicit.HessianSolver(column, q, max_dense=v),
+        "eig_rtol": lambda v: implicit.HessianSolver(column, q, eig_rtol=v),
+        "cg_maxiter": lambda v: implicit.HessianSolver(column, q, cg_maxiter=v),
+        "max_grad_rms": lambda v: implicit.attach(column, q, max_grad_rms=v),
+        "steps": lambda v: implicit.refine(column, q, steps=v),
+        "params0['b']": lambda v: tb.fit(_build, target, {"b": v}),
+        "first_step": lambda v: tb.fit(_build, target, {"b": 0.01}, first_step=v),
+        "residual_variance": lambda v: tb.fit(_build, target, {"b": 0.01}, residual_variance=v),
+        "chunk": lambda v: batched_lbfgs(column, q[None], max_iter=1, chunk=v),
+        "angle": lambda v: twist.set_twist(column, v),
+        "angles[0]": lambda v: twist.sweep(column, [v], q, max_iter=1),
+    }
+
+
+INTEGER_ARGUMENTS = {"k", "eigs", "seeds[0]", "max_dense", "cg_maxiter", "steps", "chunk"}
+
+
+@pytest.mark.parametrize("name", sorted(_numeric_arguments()))
+def test_numpy_scalars_pass_and_bools_and_text_fail_in_every_numeric_argument(name):
+    """np.float32(1e-5) and np.int64(5) were refused by stability, continuation,
+    classify, implicit, fit and twist ("not a positive number"), and True
+    taken as 1 (issue 16 item 11): each is checked by torchbundle._checks now."""
+    call = _numeric_arguments()[name]
+    good = {"k": 1, "eigs": 1, "seeds[0]": 0, "max_dense": 100, "cg_maxiter": 10, "steps": 0, "chunk": 0}.get(name)
+    if name in INTEGER_ARGUMENTS:
+        values = [np.int64(good), np.int32(good)]
+    else:
+        good = 1e-10 if name == "eig_rtol" else 0.5
+        values = [np.float32(good), np.float64(good)]
+    for value in values:
+        try:
+            call(value)
+        except _Built:
+            pass
+        except ValueError as exc:
+            if name != "angle":  # a twist needs a Pinned end: the ValueError says so, after the angle's check
+                raise
+            assert "no Pinned condition" in str(exc)
+    for bad in (True, np.bool_(False), "0.5"):
+        with pytest.raises(TypeError, match=re.escape(name) + " must be"):
+            call(bad)
 
 
 def test_bools_are_refused_where_numbers_are_expected():

@@ -96,7 +96,7 @@ def test_bad_input():
     model = small_model()
     with pytest.raises(ValueError, match="angles must be a non-empty list of finite numbers"):
         tw.sweep(model, [], model.reference_state())
-    with pytest.raises(ValueError, match="angles must be a non-empty list of finite numbers"):
+    with pytest.raises(ValueError, match=r"angles\[1\] must be finite, got nan"):
         tw.sweep(model, [0.0, float("nan")], model.reference_state())
     with pytest.raises(ValueError, match="angle must be a finite number"):
         tw.set_twist(model, float("inf"))

@@ -33,6 +33,53 @@ def is_real(value) -> bool:
     return not isinstance(value, (bool, np.bool_)) and isinstance(value, numbers.Real)
 
 
+def check_real(name: str, value, what: str = "a real number") -> float:
+    """A finite real number (Python or numpy, not a bool), as a float:
+    ``TypeError`` for anything else, ``ValueError`` for NaN or inf."""
+    if not is_real(value):
+        raise TypeError(f"{name} must be {what}, got {value!r} ({type(value).__name__})")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value}")
+    return value
+
+
+def check_number(name: str, value, ok, what: str, integer: bool = False):
+    """A Python or numpy number (not a bool) for which ``ok(value)`` holds, as
+    a float (an int with ``integer``). ``TypeError`` for anything that is not
+    a number, ``ValueError`` where ``ok`` fails; both say ``{name} must be
+    {what}, got ...``."""
+    if not (is_integer(value) if integer else is_real(value)):
+        raise TypeError(f"{name} must be {what}, got {value!r} ({type(value).__name__})")
+    value = int(value) if integer else float(value)
+    if not ok(value):
+        raise ValueError(f"{name} must be {what}, got {value!r}")
+    return value
+
+
+def check_reals(name: str, values) -> list[float]:
+    """A sequence of finite real numbers as floats, each named ``name[i]``."""
+    if isinstance(values, (str, bytes)) or not hasattr(values, "__iter__"):
+        raise TypeError(f"{name} must be a sequence of numbers, got {values!r}")
+    if isinstance(values, (torch.Tensor, np.ndarray)):
+        values = values.tolist()
+    return [check_real(f"{name}[{i}]", v) for i, v in enumerate(values)]
+
+
+def check_ints(name: str, values) -> list[int]:
+    """A sequence of integers (Python or numpy, not bools), each named ``name[i]``."""
+    if isinstance(values, (str, bytes)) or not hasattr(values, "__iter__"):
+        raise TypeError(f"{name} must be a sequence of integers, got {values!r}")
+    if isinstance(values, (torch.Tensor, np.ndarray)):
+        values = values.tolist()
+    out = []
+    for i, v in enumerate(values):
+        if not is_integer(v):
+            raise TypeError(f"{name}[{i}] must be an integer, got {v!r} ({type(v).__name__})")
+        out.append(int(v))
+    return out
+
+
 def check_nonnegative(name: str, value) -> float:
     """A finite real number >= 0 (Python or numpy), as a float."""
     if not is_real(value):

@@ -24,6 +24,7 @@ its registered buffers cannot be an input; such a model goes through
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from .model import Model
@@ -44,7 +45,9 @@ _GRAPHS: dict = {}
 
 
 def _setting(v):
-    """A module setting as a hashable part of a graph key."""
+    """A module setting as a hashable part of a graph key (a numpy scalar as its Python number)."""
+    if isinstance(v, np.generic):
+        v = v.item()
     if v is None or isinstance(v, (bool, int, float, str)):
         return v
     if isinstance(v, (tuple, list)) and all(x is None or isinstance(x, (bool, int, float, str)) for x in v):

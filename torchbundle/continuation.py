@@ -25,6 +25,7 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
+from ._checks import check_ints, check_number, check_reals
 from .analysis.classify import Thresholds, classify
 from .model import Model
 from .solvers import minimize
@@ -164,20 +165,16 @@ def continuation(build: Callable[[float], Model], loads: Sequence[float], q0: to
     """
     from .stability import lowest_eigenvalues
 
-    loads = [float(v) for v in loads]
+    loads = check_reals("loads", loads)
     if not loads:
         raise ValueError("loads must hold at least one load")
-    if any(not math.isfinite(v) for v in loads):
-        raise ValueError(f"loads must be finite, got {loads}")
     if any(b <= a for a, b in zip(loads[:-1], loads[1:])):
         raise ValueError(f"loads must be strictly increasing, got {loads}")
     if not callable(build):
         raise TypeError(f"build must be a callable load -> Model, got {type(build).__name__}")
-    if isinstance(eigs, bool) or not isinstance(eigs, int) or eigs < 0:
-        raise ValueError(f"eigs must be a non-negative integer, got {eigs!r}")
-    for name, v in (("jump", jump), ("hysteresis_tol", hysteresis_tol)):
-        if not (isinstance(v, (int, float)) and v > 0):
-            raise ValueError(f"{name} must be a positive number, got {v!r}")
+    eigs = check_number("eigs", eigs, lambda v: v >= 0, "a non-negative integer", integer=True)
+    jump = check_number("jump", jump, lambda v: v > 0, "a positive number")
+    hysteresis_tol = check_number("hysteresis_tol", hysteresis_tol, lambda v: v > 0, "a positive number")
     if not isinstance(q0, torch.Tensor):
         raise TypeError(f"q0 must be a torch.Tensor (2, F, n) or (S, 2, F, n), got {type(q0).__name__}")
     batched = q0.ndim == 4
@@ -286,8 +283,8 @@ def seed_consistency(build: Callable, loads: Sequence[float], seeds: Sequence[in
     """
     from .analysis.classify import LABELS
 
-    loads = [float(v) for v in loads]
-    seeds = [int(s) for s in seeds]
+    loads = check_reals("loads", loads)
+    seeds = check_ints("seeds", seeds)
     if not loads:
         raise ValueError("loads must hold at least one load")
     if any(b <= a for a, b in zip(loads[:-1], loads[1:])):
@@ -296,8 +293,7 @@ def seed_consistency(build: Callable, loads: Sequence[float], seeds: Sequence[in
         raise ValueError("seeds must hold at least one seed")
     if label not in LABELS:
         raise ValueError(f"label must be one of {LABELS}, got {label!r}")
-    if not (isinstance(level, (int, float)) and 0 < level <= 1):
-        raise ValueError(f"level must be a fraction in (0, 1], got {level!r}")
+    level = check_number("level", level, lambda v: 0 < v <= 1, "a fraction in (0, 1]")
     t0 = time.perf_counter()
     S = len(seeds)
     fractions, labels, conv, lines = [], [], [], []
@@ -340,3 +336,4 @@ def _lines(measures: list) -> list:
 
 
 __all__ = ["Step", "ContinuationResult", "continuation", "Consistency", "seed_consistency"]
+

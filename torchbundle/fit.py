@@ -39,6 +39,7 @@ import logging
 import numpy as np
 import torch
 
+from ._checks import check_number, check_real
 from .implicit import HessianSolver, NotAMinimumError, attach, detached, jacobian, refine
 from .model import Model
 
@@ -216,17 +217,13 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
     names = list(params0)
     p0 = []
     for k in names:
-        v = params0[k]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise TypeError(f"params0[{k!r}] must be a finite number, got {v!r}")
-        p0.append(float(v))
+        p0.append(check_real(f"params0[{k!r}]", params0[k], "a finite number"))
     p0 = np.array(p0)
     bounds = dict(bounds or {})
     unknown = sorted(set(bounds) - set(names))
     if unknown:
         raise ValueError(f"bounds: unknown parameter(s) {unknown}; the parameters are {names}")
-    if isinstance(first_step, bool) or not isinstance(first_step, (int, float)) or not first_step > 0:
-        raise ValueError(f"first_step must be a positive number, got {first_step!r}")
+    first_step = check_number("first_step", first_step, lambda v: v > 0, "a positive number")
     scale = np.where(p0 != 0, np.abs(p0), 1.0)
     if isinstance(log, bool):
         logs = np.array([log] * len(names))
@@ -265,10 +262,9 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
         else:
             sb.append((None if lo is None else lo / scale[j] / first_step,
                        None if hi is None else hi / scale[j] / first_step))
-    if not (residual_variance == "estimate" or (isinstance(residual_variance, (int, float))
-                                                and not isinstance(residual_variance, bool)
-                                                and residual_variance > 0)):
-        raise ValueError(f"residual_variance must be 'estimate' or a positive number, got {residual_variance!r}")
+    if not (isinstance(residual_variance, str) and residual_variance == "estimate"):
+        residual_variance = check_number("residual_variance", residual_variance, lambda v: v > 0,
+                                         "'estimate' or a positive number")
     obs = _observations(observations)
     solve_kwargs = {"method": "scipy", "max_iter": 20000, "gtol": max(gtol, 1e-7), **(solve_kwargs or {})}
     implicit_kwargs = dict(implicit_kwargs or {})

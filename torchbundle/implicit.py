@@ -57,6 +57,7 @@ from typing import Sequence
 import torch
 from torch.autograd.function import once_differentiable
 
+from ._checks import check_number
 from .model import Model
 
 METHODS = ("auto", "dense", "cg")
@@ -134,14 +135,12 @@ class HessianSolver:
                  certify: bool = True, nullspace: str = "refuse", null_rtol: float = 1e-6):
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-        if isinstance(max_dense, bool) or not isinstance(max_dense, int) or max_dense < 1:
-            raise ValueError(f"max_dense must be a positive integer, got {max_dense!r}")
-        for name, v in (("eig_rtol", eig_rtol), ("cg_rtol", cg_rtol)):
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v >= 0 and math.isfinite(v)):
-                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
-        if cg_maxiter is not None and (isinstance(cg_maxiter, bool) or not isinstance(cg_maxiter, int)
-                                       or cg_maxiter < 1):
-            raise ValueError(f"cg_maxiter must be a positive integer or None, got {cg_maxiter!r}")
+        max_dense = check_number("max_dense", max_dense, lambda v: v >= 1, "a positive integer", integer=True)
+        eig_rtol, cg_rtol = (check_number(name, v, lambda x: x >= 0 and math.isfinite(x), "a finite number >= 0")
+                             for name, v in (("eig_rtol", eig_rtol), ("cg_rtol", cg_rtol)))
+        if cg_maxiter is not None:
+            cg_maxiter = check_number("cg_maxiter", cg_maxiter, lambda v: v >= 1, "a positive integer or None",
+                                      integer=True)
         if nullspace not in ("refuse", "project"):
             raise ValueError(f"nullspace must be 'refuse' or 'project', got {nullspace!r}")
         self.nullspace, self.null_rtol = nullspace, float(null_rtol)
@@ -492,8 +491,7 @@ def attach(model: Model, q_star: torch.Tensor, *, method: str = "auto", max_dens
         raise TypeError(f"model must be a torchbundle Model, got {type(model).__name__}")
     q_star = model.check_state(q_star)
     if max_grad_rms is not None:
-        if isinstance(max_grad_rms, bool) or not isinstance(max_grad_rms, (int, float)) or not max_grad_rms > 0:
-            raise ValueError(f"max_grad_rms must be a positive number or None, got {max_grad_rms!r}")
+        max_grad_rms = check_number("max_grad_rms", max_grad_rms, lambda v: v > 0, "a positive number or None")
         with torch.enable_grad():
             qq = q_star.detach().requires_grad_(True)
             (g,) = torch.autograd.grad(detached(model)._energy_eager(qq).sum(), qq)
@@ -563,8 +561,7 @@ def refine(model: Model, q: torch.Tensor, *, steps: int = 3, gtol: float = 1e-13
     start from a converged solve. With ``nullspace="project"`` the default
     ``eig_rtol`` is 1e-6: near a minimum on a symmetry orbit the flat
     direction's eigenvalue is of the order of the gradient, of either sign."""
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
-        raise ValueError(f"steps must be an integer >= 0, got {steps!r}")
+    steps = check_number("steps", steps, lambda v: v >= 0, "an integer >= 0", integer=True)
     if solver_kwargs.get("nullspace") == "project":
         # away from the minimum the flat direction's eigenvalue is O(|g|), of either sign:
         # a looser threshold keeps it flat during the steps (attach then checks at the end)

@@ -21,13 +21,13 @@ without the load.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 import torch
 
+from ._checks import check_number, check_real
 from .model import Model
 
 EIG_METHODS = ("auto", "dense", "eigsh")
@@ -156,10 +156,9 @@ def lowest_eigenvalues(model: Model, q: torch.Tensor | None = None, k: int = 1, 
     if method not in EIG_METHODS:
         raise ValueError(f"method must be one of {EIG_METHODS}, got {method!r}")
     N = int(np.prod(model.state_shape))
-    if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k < N:
-        raise ValueError(f"k must be an integer with 1 <= k < N = {N} (the number of angles), got {k!r}")
-    if not (isinstance(tol, (int, float)) and tol >= 0):
-        raise ValueError(f"tol must be a non-negative number, got {tol!r}")
+    k = check_number("k", k, lambda v: 1 <= v < N, f"an integer with 1 <= k < N = {N} (the number of angles)",
+                     integer=True)
+    tol = check_number("tol", tol, lambda v: v >= 0, "a non-negative number")
     if q.ndim == 4:
         S = model.batch_size()
         if S is not None and S != q.shape[0]:
@@ -247,13 +246,10 @@ def critical_load(build: Callable[[float], Model], lo: float, hi: float, q: torc
         ValueError: a bad bracket, or one whose ends give eigenvalues of the
         same sign (the message gives both).
     """
-    for name, v in (("lo", lo), ("hi", hi)):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise TypeError(f"{name} must be a finite number, got {v!r}")
+    lo, hi = (check_real(name, v, "a finite number") for name, v in (("lo", lo), ("hi", hi)))
     if not lo < hi:
         raise ValueError(f"the bracket must have lo < hi, got lo={lo}, hi={hi}")
-    if not (isinstance(rtol, (int, float)) and rtol > 0):
-        raise ValueError(f"rtol must be a positive number, got {rtol!r}")
+    rtol = check_number("rtol", rtol, lambda v: v > 0, "a positive number")
     if not callable(build):
         raise TypeError(f"build must be a callable load -> Model, got {type(build).__name__}")
     count = [0]

@@ -17,13 +17,13 @@ is :func:`torchbundle.app.jobs.twist_sweep`.
 """
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
 import torch
 
+from ._checks import check_reals, is_real
 from .boundary import Pinned
 from .model import Model
 from .solvers import Result, minimize
@@ -43,6 +43,14 @@ def pinned_term(model: Model) -> Pinned:
 def set_twist(model: Model, angle) -> None:
     """Set the pinned end's twist (radians): a number, or (S,) for a batch."""
     p = pinned_term(model)
+    bad = TypeError(f"angle must be a number or a 1-D tensor of one per scene, got {angle!r}")
+    if isinstance(angle, torch.Tensor):
+        if not (angle.is_floating_point() or angle.dtype in (torch.int32, torch.int64)):
+            raise bad
+    elif not is_real(angle):
+        angle_array = np.asarray(angle) if isinstance(angle, (list, tuple, np.ndarray)) else None
+        if angle_array is None or angle_array.dtype.kind not in "iuf":
+            raise bad
     value = torch.as_tensor(angle, dtype=p.twist.dtype, device=p.twist.device).detach().clone()
     if value.ndim > 1 or not bool(torch.isfinite(value).all()):
         raise ValueError(f"angle must be a finite number or a 1-D tensor of one per scene, got {angle!r}")
@@ -79,8 +87,8 @@ def sweep(model: Model, angles: Sequence[float], q0: torch.Tensor, *, method: st
     ``converged``, ``iterations``, ``energies`` (name -> array) and ``q``
     (A, 2, F, n). ``callback(i, angle, result)`` runs after each solve.
     """
-    angles = [float(a) for a in angles]
-    if not angles or not all(math.isfinite(a) for a in angles):
+    angles = check_reals("angles", angles)
+    if not angles:
         raise ValueError(f"angles must be a non-empty list of finite numbers (radians), got {angles!r}")
     pinned_term(model)
     q = model.check_state(q0)

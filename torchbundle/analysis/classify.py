@@ -42,6 +42,7 @@ from dataclasses import asdict, dataclass, field, fields
 
 import torch
 
+from .._checks import check_number
 from ..model import Model
 from . import measures as M
 
@@ -88,9 +89,8 @@ class Thresholds:
     def __post_init__(self):
         for f in fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ValueError(f"thresholds: {f.name} must be a finite number >= 0, got {v!r}")
-            setattr(self, f.name, float(v))
+            setattr(self, f.name, check_number(f"thresholds: {f.name}", v, lambda x: math.isfinite(x) and x >= 0,
+                                               "a finite number >= 0"))
 
 
 @dataclass

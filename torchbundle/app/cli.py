@@ -30,6 +30,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from .. import IterationInfo, Result, minimize  # the package root's names (the solvers' home may move)
+from .._checks import is_integer, is_real
 from .._version import __version__
 from ..boundary import BoundaryCondition, Pinned
 from ..energy import EnergyTerm
@@ -524,8 +525,7 @@ def _positive(s, key, kind=float, allow_none=False, low=0.0, strict=True):
     v = s.get(key)
     if v is None and allow_none:
         return
-    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v)) and (
-        float(v) > low if strict else float(v) >= low)
+    ok = is_real(v) and math.isfinite(float(v)) and (float(v) > low if strict else float(v) >= low)
     if kind is int:
         ok = ok and float(v) == int(v)
     if not ok:
@@ -549,7 +549,7 @@ def validate(cfg) -> Model | None:
         raise ConfigError("name", f"must be one folder name of letters, digits and . _ + = , - @ "
                                   f"(no / or ..), got {name!r}")
     threads = cfg.get("threads", 1)
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+    if not is_integer(threads) or threads < 1:
         raise ConfigError("threads", f"must be an integer >= 1, got {threads!r}")
     _resume_mode(cfg)
     job = cfg.get("job", "solve")

@@ -35,6 +35,7 @@ from typing import Callable
 
 import torch
 
+from .._checks import check_number
 from .result import IterationInfo, NonFiniteError, Result
 
 STATUS = {0: "running", 1: "converged", 2: "stalled (no decrease; gradient RMS above gtol)", 3: "reached max_iter",
@@ -274,8 +275,7 @@ def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, hist
         subset = _sliceable(model)
     if chunk is None:
         chunk = min(8, S) if is_compiled(model) and subset else 0
-    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 0:
-        raise ValueError(f"chunk must be a non-negative integer (0: no chunks), got {chunk!r}")
+    chunk = check_number("chunk", chunk, lambda v: v >= 0, "a non-negative integer (0: no chunks)", integer=True)
     if chunk and not subset:
         raise ValueError("chunk needs subset evaluation: this model has terms that are not sliceable by scene")
     state = tuple(shape[1:])

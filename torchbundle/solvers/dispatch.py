@@ -9,13 +9,13 @@ state seen is kept), and every converged result carries a certificate:
 from __future__ import annotations
 
 import math
-import numbers
 import time
 from typing import Callable
 
 import numpy as np
 import torch
 
+from .._checks import is_integer, is_real
 from ..model import Model
 from .batched import batched_lbfgs
 from .certify import certify as _certify
@@ -34,10 +34,10 @@ MAX_ESCAPES = 3
 def _number(name, v, *, integer=False, what=None):
     """``v`` as a float (an int with ``integer``); numpy scalars pass, bools do not."""
     if integer:
-        if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Integral):
+        if not is_integer(v):
             raise ValueError(f"{name} must be a positive integer, got {v!r}")
         return int(v)
-    if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real):
+    if not is_real(v):
         raise TypeError(f"{name} must be {what or 'a number'}, got {v!r}")
     return float(v)
 
