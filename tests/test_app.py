@@ -367,3 +367,66 @@ def test_a_large_sweep_checks_each_value_of_each_key(monkeypatch):
     assert combos[0] == ["loads.nx=0.1", "lattice.n=6", "render=off"]
     assert ["loads.nx=0.1", "lattice.n=1", "render=off"] in combos and len(combos) == 4
     assert len(app_main._expand(["loads.nx=0.1,0.2", "lattice.n=6,7"], multirun=True)) == 4  # the product
+
+
+# -- issue 16: Ctrl-C at any point after start-up ---------------------------------
+def _interrupt_lbfgs(monkeypatch):
+    """Ctrl-C while ``torch.optim.LBFGS(...)`` first imports torch._dynamo
+    (several seconds on a loaded machine, before the solver's own handler)."""
+    import torch
+
+    def lbfgs(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(torch.optim, "LBFGS", lbfgs)
+
+
+def _interrupt_solve(monkeypatch):
+    """Ctrl-C while the solver iterates: the best state so far rides on the exception."""
+    real = cli.minimize
+
+    def minimize(*a, callback=None, **k):
+        def stop(info):
+            if info.iteration >= 2:
+                raise KeyboardInterrupt
+        return real(*a, callback=stop, **k)
+    monkeypatch.setattr(cli, "minimize", minimize)
+
+
+def _interrupt_write(monkeypatch):
+    def save(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(cli, "save_solve", save)
+
+
+def _interrupt_precheck(monkeypatch):
+    def check(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(app_main, "_check_all", check)
+
+
+@pytest.mark.parametrize("where", [_interrupt_precheck, _interrupt_lbfgs, _interrupt_solve, _interrupt_write],
+                         ids=["precheck", "dynamo_import", "solve", "write"])
+def test_ctrl_c_anywhere_after_start_up_is_one_line_and_status_130(tmp_path, monkeypatch, capsys, where):
+    """A Ctrl-C in torch.optim's first import of torch._dynamo came before the
+    solver's interrupt handler and ended in a traceback (issue 16); at every
+    point after start-up the command line now ends in one line and status
+    130, and a second Ctrl-C while it exits is ignored."""
+    import signal
+
+    handlers = []
+    monkeypatch.setattr(signal, "signal", lambda sig, h: handlers.append((sig, h)))  # not this pytest process's
+    where(monkeypatch)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", ["torchbundle", *TINY, "solver.method=lbfgs", "solver.log_every=1",
+                                      f"hydra.run.dir={tmp_path / 'run'}"])
+    with pytest.raises(SystemExit) as e:
+        app_main.main()
+    assert e.value.code == 130
+    err = capsys.readouterr().err
+    lines = [line for line in err.strip().splitlines() if "iter " not in line]
+    assert len(lines) == 1 and lines[0].startswith("torchbundle: interrupted (KeyboardInterrupt)"), err
+    assert "Traceback" not in err
+    assert (signal.SIGINT, signal.SIG_IGN) in handlers
+    if where is _interrupt_solve:
+        assert "best energy so far" in lines[0]
+    assert not (tmp_path / "run" / "summary.json").exists()

@@ -83,12 +83,29 @@ def test_sigint_during_a_real_command_line_solve(tmp_path):
     child.p.send_signal(signal.SIGINT)
     rc = child.finish()
     stopped_in = time.time() - t
-    assert rc != 0, child.output[-3000:]
-    assert "KeyboardInterrupt" in child.output, child.output[-3000:]
+    assert rc == 130, child.output[-3000:]
+    assert "torchbundle: interrupted (KeyboardInterrupt)" in child.output, child.output[-3000:]
+    assert "Traceback" not in child.output, child.output[-3000:]
     assert stopped_in < 60, stopped_in  # not the 120 s time limit
     assert not (run / "summary.json").exists() and not (run / "result.npz").exists()
     assert temporaries(run) == []
     assert "iter " in (run / "torchbundle.log").read_text()
+
+
+def test_sigint_while_torch_optim_imports_dynamo(tmp_path):
+    """Ctrl-C just after the "solving" line: torch.optim.LBFGS is importing
+    torch._dynamo (2-8 s here), before the solver's loop and its interrupt
+    handler. It ended in a KeyboardInterrupt traceback from inside the import
+    (issue 16); now it is the command line's one line and status 130."""
+    run = tmp_path / "run"
+    child = Child(["-m", "torchbundle", *TINY, "solver.method=lbfgs", f"hydra.run.dir={run}"])
+    child.wait_for(lambda: "solving " in child.output, "the solving line")
+    child.p.send_signal(signal.SIGINT)
+    rc = child.finish()
+    assert rc == 130, child.output[-3000:]
+    assert "torchbundle: interrupted (KeyboardInterrupt)" in child.output, child.output[-3000:]
+    assert "Traceback" not in child.output and "Exception ignored" not in child.output, child.output[-3000:]
+    assert not (run / "summary.json").exists() and temporaries(run) == []
 
 
 KILLED_WRITER = textwrap.dedent("""

@@ -20,12 +20,22 @@ fails (a read-only folder, a full disk) prints one line naming the path and
 the cause and exits with status 1. A completed run that did not converge
 exits 0: its status is in ``summary.json`` and its last log line is a
 WARNING.
+
+Ctrl-C (SIGINT) at any point after the imports, wherever it lands (the
+pre-checks, Hydra's set-up, ``torch.optim``'s first import of
+``torch._dynamo``, a solve, a write), ends in one line,
+``torchbundle: interrupted (KeyboardInterrupt): ...``, and exit status 130
+(128 + SIGINT, as a shell reports it), never a traceback. Once the run has
+ended, by the interrupt or normally, a further Ctrl-C is ignored while the
+interpreter exits (torch._dynamo's exit hook would otherwise print one).
 """
 from __future__ import annotations
 
+import atexit
 import itertools
 import logging
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -40,6 +50,10 @@ PROG = "torchbundle"
 #: their first values), and every job still checks its own scene (a compose and a
 #: build cost about 0.1-0.3 s a scene on a quiet machine).
 MAX_PRECHECK = 64
+
+
+#: The exit status of an interrupted run: 128 + SIGINT, as a shell reports a Ctrl-C.
+INTERRUPTED = 128 + signal.SIGINT
 
 
 class StartupError(Exception):
@@ -238,12 +252,30 @@ def _hydra_main(cfg):
         _fail([f"cannot write {where}: {exc.strerror or exc}"], 1)
 
 
+def _interrupted(exc: KeyboardInterrupt):
+    """The one line and the exit status of a Ctrl-C (module docstring)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    best = getattr(exc, "result", None)  # a solver's best state so far rides on the exception (not saved)
+    so_far = f"; the solve's best energy so far was {float(best.energy.max()):.8g} (not saved)" if best is not None else ""
+    print(f"{PROG}: interrupted (KeyboardInterrupt){so_far}; a run folder without summary.json is incomplete, "
+          f"and the same command redoes it", file=sys.stderr)
+    sys.exit(INTERRUPTED)
+
+
 def main():
-    """The console script's entry point: :func:`precheck`, then Hydra."""
-    status = precheck(sys.argv[1:])
-    if status is not None:
-        sys.exit(status)
-    return _hydra_main()
+    """The console script's entry point: :func:`precheck`, then Hydra; a
+    Ctrl-C anywhere in them is :func:`_interrupted`."""
+    try:
+        status = precheck(sys.argv[1:])
+        if status is not None:
+            sys.exit(status)
+        out = _hydra_main()
+    except KeyboardInterrupt as exc:
+        _interrupted(exc)
+    # the run is over: nothing is left to interrupt in the exit hooks (the
+    # last registered runs first, before torch._dynamo's)
+    atexit.register(signal.signal, signal.SIGINT, signal.SIG_IGN)
+    return out
 
 
 if __name__ == "__main__":
