@@ -191,6 +191,50 @@ def test_analysis_writes_go_through_the_atomic_write(tmp_path, monkeypatch):
     assert json.loads((tmp_path / "r.json").read_text()) == {"x": 1.5}  # the old file, whole
 
 
+# Calls that write a file, and the two that are atomic in their own way.
+WRITERS = {"savefig", "mimsave", "imwrite", "write_text", "write_bytes", "save", "savez", "savez_compressed",
+           "dump", "to_csv", "screenshot"}
+OWN_WAY = {
+    ("render.py", "save"),  # the .vtm and its pieces: a temporary folder, renamed into place at the end
+    ("render.py", "screenshot"),  # return_img=True: an array, no file
+}
+
+
+def _unguarded_writes(root: Path) -> list[str]:
+    import ast
+
+    def atomic(node):
+        return any(isinstance(i.context_expr, ast.Call) and getattr(i.context_expr.func, "attr",
+                   getattr(i.context_expr.func, "id", "")) in ("atomic_path", "atomic_write") for i in node.items)
+
+    hits = []
+    for path in sorted(root.rglob("*.py")):
+        if path == root / "io.py":  # the atomic write itself
+            continue
+
+        def visit(node, inside):
+            inside = inside or (isinstance(node, ast.With) and atomic(node))
+            if isinstance(node, ast.Call):
+                name = getattr(node.func, "attr", getattr(node.func, "id", ""))
+                mode = next((a.value for a in node.args[1:2] if isinstance(a, ast.Constant)), None)
+                mode = next((k.value.value for k in node.keywords if k.arg == "mode"
+                             and isinstance(k.value, ast.Constant)), mode)
+                writes = name in WRITERS or (name == "open" and isinstance(mode, str) and set(mode) & set("wax"))
+                if writes and not inside and (path.name, name) not in OWN_WAY:
+                    hits.append(f"{path.relative_to(root)}:{node.lineno}: {name}")
+            for child in ast.iter_child_nodes(node):
+                visit(child, inside)
+        visit(ast.parse(path.read_text()), False)
+    return hits
+
+
+def test_every_file_is_written_through_the_atomic_write():
+    """The README says every file is written to a temporary name and renamed
+    (issue 16 item 3). Found by this scan: the material-recovery job wrote its
+    JSON with write_text and its figure with a bare savefig."""
+    assert _unguarded_writes(ROOT / "torchbundle") == []
+
+
 def test_read_only_resume_of_a_complete_run_skips(tmp_path, monkeypatch, capsys):
     if os.geteuid() == 0:
         # root writes anywhere: make os.access report the folder read-only instead.

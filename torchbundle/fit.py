@@ -541,9 +541,13 @@ def recover_material(outdir=None, **params) -> dict:
         import json
         from pathlib import Path
 
+        from .io import atomic_write
+
         outdir = Path(outdir)
         outdir.mkdir(parents=True, exist_ok=True)
-        (outdir / "recover_material.json").write_text(json.dumps(rec, indent=2, default=float))
+        text = json.dumps(rec, indent=2, default=float)
+        with atomic_write(outdir / "recover_material.json", "w") as f:  # a killed job leaves the old file or none
+            f.write(text)
         recovery_figure(rec, target, true_model.positions(result.q)[..., 1:, :].detach(), x_true,
                         outdir / "recover_material.png")
     return rec
@@ -593,7 +597,9 @@ def recovery_figure(rec: dict, target: torch.Tensor, fitted_x: torch.Tensor, tru
     ax[2].set_ylabel("distance from the axis, one sheath filament")
     ax[2].set_title("observed (dots), truth (solid), fitted (dashed)")
     ax[2].legend(fontsize=7)
-    fig.savefig(path, dpi=120)
+    from .analysis.plots import save_figure
+
+    save_figure(fig, path, dpi=120)
 
 
 def recover_material_job(cfg, outdir) -> dict:
