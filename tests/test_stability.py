@@ -529,6 +529,20 @@ def test_time_limit_returns_best_state(method):
     assert res.energy.item() <= min(flat(res.history)) + 1e-12
 
 
+def test_time_limit_bounds_a_whole_scipy_batch():
+    """SciPy solves a batch scene by scene; time_limit was each scene's, so
+    S = 3 with 5 s ran 16 s (issue 16 item 12). It bounds the batch now
+    (measured 1.1 s for 1 s), and each scene's reason names the caller's limit."""
+    loads = torch.tensor([1.2, 1.3, 1.4], dtype=F64) * P_EULER
+    model = rod(64, loads)
+    t = time.perf_counter()
+    res = tb.minimize(model, model.initial_state([0, 1, 2]), method="scipy", gtol=1e-300, time_limit=1.0)
+    assert time.perf_counter() - t < 2.5  # per scene it would be 3 s and more
+    assert not res.converged.any()
+    assert res.reasons == ["reached time_limit=1.0s (for the whole batch)"] * 3, res.reasons
+    assert_clean_outcome(res, model)
+
+
 @pytest.mark.parametrize("method", ["lbfgs", "scipy", "batched"])
 def test_max_iter_returns_best_state_for_a_batch(method):
     loads = torch.tensor([1.2, 1.4], dtype=F64) * P_EULER

@@ -160,5 +160,10 @@ def _scipy_batch(model, q0, **kw):
                                    method="scipy", history=[]))
             exc.result = _stack(done, "scipy", t0)
         raise
-    return _stack(results, "scipy", t0)
+    for r in results:  # a scene was given what was left of the batch's limit: name the limit the caller set
+        if r.message.startswith("reached time_limit="):
+            r.message = f"reached time_limit={limit}s (for the whole batch)"
+    res = _stack(results, "scipy", t0)
+    res.reasons = [r.message for r in results]  # why each scene stopped
+    return res
 
