@@ -67,6 +67,21 @@ BAD = [
 ]
 
 
+@pytest.mark.parametrize("overrides, message", [
+    (["dtype=float32", "loads.nx=1e39"], "loads.nx: term AxialLoad (name 'axial'): coefficient force (N_x) = 1e+39 "
+                                         "overflows the model's dtype torch.float32"),
+    (["dtype=float32", "material.k=1e40"], "material.k: term Springs"),
+    (["dtype=float32", "bc=pinned", "bc.twist=-1e39"], "bc.twist: term Pinned"),
+])
+def test_a_coefficient_that_overflows_float32_names_its_key(overrides, message, monkeypatch, tmp_path, capsys):
+    """It was a ValueError naming only the term and its Python argument
+    (issue 16 item 8): the config key comes first now, as for every bad value."""
+    assert precheck(monkeypatch, tmp_path, *overrides) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("torchbundle: error: " + message), err
+    assert list(tmp_path.iterdir()) == []
+
+
 @pytest.mark.parametrize("override, message", BAD, ids=[b[0] for b in BAD])
 def test_bad_value_stops_before_any_folder(override, message, monkeypatch, tmp_path, capsys):
     status = precheck(monkeypatch, tmp_path, override)

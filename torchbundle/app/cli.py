@@ -36,7 +36,7 @@ from ..boundary import BoundaryCondition, Pinned
 from ..energy import EnergyTerm
 from ..io import remove_stale_temporaries, save_solve, write_json
 from ..lattice import Lattice, TriangulatedLattice
-from ..model import Model
+from ..model import Model, _check_coefficients_fit
 from . import config as _config
 
 log = logging.getLogger("torchbundle")
@@ -244,6 +244,18 @@ def _compatible(term: EnergyTerm, node, path: str, lattice: Lattice) -> None:
                                           f"not lattice={lattice.kind}{hint}")
 
 
+def _fits(term, node, path: str, dtype) -> None:
+    """A coefficient that overflows ``dtype`` (loads.nx=1e39 with dtype=float32)
+    is a :class:`ConfigError` naming its config key; Model would name only the
+    term and its Python argument."""
+    try:
+        _check_coefficients_fit([term], dtype)
+    except ValueError as exc:
+        bad = next(c for c in term.coefficient_names
+                   if not bool(torch.isfinite(getattr(term, c).detach().to(dtype)).all()))
+        raise ConfigError(_config_key(node, path, bad) if bad in node else path, str(exc)) from None
+
+
 def build_model(cfg, **overrides) -> Model:
     """The :class:`Model` of a scene, built by ``instantiate``: the lattice
     node, each ``cfg.scene_terms`` node (the built-in terms, from the term
@@ -269,6 +281,7 @@ def build_model(cfg, **overrides) -> Model:
     elif not isinstance(lattice, Lattice):
         raise TypeError(f"lattice must be a torchbundle Lattice, got {type(lattice).__name__}")
     symbols = {k: v for k, v in overrides.items() if k in SYMBOL_KEYS}
+    dtype = overrides.get("dtype") or _dtype(cfg)
 
     terms: list[EnergyTerm] = []
     for name, node in (cfg.get("scene_terms") or {}).items():
@@ -279,6 +292,7 @@ def build_model(cfg, **overrides) -> Model:
         if not isinstance(term, EnergyTerm):
             raise ConfigError(f"{path}._target_", f"{node._target_} made a {type(term).__name__}, not an EnergyTerm")
         _compatible(term, node, path, lattice)
+        _fits(term, node, path, dtype)
         terms.append(term)
     terms += extra_terms(cfg)
     terms += list(overrides.get("terms", []) or [])
@@ -293,13 +307,13 @@ def build_model(cfg, **overrides) -> Model:
         if not isinstance(cond, BoundaryCondition):
             raise ConfigError(f"bc.conditions.{name}._target_",
                               f"{node._target_} made a {type(cond).__name__}, not a BoundaryCondition")
+        _fits(cond, node, f"bc.conditions.{name}", dtype)
         pinned = pinned or isinstance(cond, Pinned)
         boundary.append(cond)
     twist = overrides.get("twist", bc.get("twist", 0.0) if bc is not None else 0.0)
     if _nonzero(twist) and not pinned:
         raise ConfigError("bc.twist", "turns the pinned end: it needs a pinned end (bc=pinned, clamped_pinned "
                                       "or joint_pinned)")
-    dtype = overrides.get("dtype") or _dtype(cfg)
     scaling = str(_config.plain(cfg.material.get("scaling", "thesis"))) if cfg.get("material") else "thesis"
     return Model(lattice, terms, boundary=boundary, skip_zero=True, dtype=dtype, scaling=scaling)
 
