@@ -13,9 +13,10 @@ has risen from ``g·d`` to at most ``0.8 |g·d|`` ("approximate Wolfe", Hager
 and Zhang, SIAM J. Optim. 16 (2005) 170): the trapezoid rule over the step
 then says the energy fell. That is how newton.py's float32 acceptance reads
 the gradient too. It stops when neither test passes along the steepest
-descent, after ``STALL_ITERATIONS`` iterations that better nothing, at a
-non-finite trial (a non-finite region is not the float floor: torch's line
-search and its restarts have backed off from it already), at ``max_iter`` or
+descent, after ``STALL_ITERATIONS`` iterations that better nothing, when
+three line searches in a row meet a non-finite trial (a non-finite region
+is not the float floor; it does not start where torch's solve ended against
+one), at ``max_iter`` or
 at ``time_limit``, and its message says which. Within the energy's
 resolution the best state is the one with the smallest gradient
 (:meth:`._track._Tracker.set_noise`).
@@ -158,22 +159,26 @@ def _polish(model, tracker, max_iter, history_size, callback, history, count, t0
     S: list = []
     Y: list = []
     since, last = 0, tracker.best_q  # polish iterations since the best state last changed
+    walled = 0  # line searches in a row that met a non-finite trial
     while count["iters"] < max_iter:
         d = _direction(g, S, Y)
         gtd = float((g * d).sum())
         if not gtd < 0:
-            S.clear(), Y.clear()
+            S.clear()
+            Y.clear()
             d = _direction(g, S, Y)
             gtd = float((g * d).sum())
         nonfinite = tracker.nonfinite
         step = _line_search(model, tracker, x, e, gtd, d, noise)
-        if tracker.nonfinite > nonfinite:
-            # a non-finite region, not the float floor, is what stops it: the
-            # solve ends here and _finish says so (tracker.blocked)
-            return "stopped: a trial step gave a non-finite energy or gradient"
+        walled = walled + 1 if tracker.nonfinite > nonfinite else 0
+        if walled >= 3:
+            # three line searches in a row met a non-finite region: that, not
+            # the float floor, is what stops the solve (_finish says so)
+            return "stopped: trial steps gave a non-finite energy or gradient"
         if step is None:
             if S:  # the memory misled: forget it and try the steepest descent
-                S.clear(), Y.clear()
+                S.clear()
+                Y.clear()
                 continue
             return (f"stopped: along the steepest descent no step lowers the energy, nor, within its float "
                     f"resolution ({noise:.1e}), the slope (gradient RMS above gtol)")
@@ -181,9 +186,10 @@ def _polish(model, tracker, max_iter, history_size, callback, history, count, t0
         s, y = (x1 - x).reshape(-1), (g1 - g).reshape(-1)
         sy = float(s @ y)
         if sy > 1e-10 * float(s.norm() * y.norm()):
-            S.append(s), Y.append(y)
+            S.append(s)
+            Y.append(y)
             if len(S) > history_size:
-                S.pop(0), Y.pop(0)
+                del S[0], Y[0]
         x, e, g = x1, e1, g1
         count["iters"] += 1
         history.append(tracker.best_e)
