@@ -67,6 +67,21 @@ BAD = [
 ]
 
 
+@pytest.mark.parametrize("overrides, message", [
+    (["dtype=float32", "loads.nx=1e39"], "loads.nx: term AxialLoad (name 'axial'): coefficient force (N_x) = 1e+39 "
+                                         "overflows the model's dtype torch.float32"),
+    (["dtype=float32", "material.k=1e40"], "material.k: term Springs"),
+    (["dtype=float32", "bc=pinned", "bc.twist=-1e39"], "bc.twist: term Pinned"),
+])
+def test_a_coefficient_that_overflows_float32_names_its_key(overrides, message, monkeypatch, tmp_path, capsys):
+    """It was a ValueError naming only the term and its Python argument
+    (issue 16 item 8): the config key comes first now, as for every bad value."""
+    assert precheck(monkeypatch, tmp_path, *overrides) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("torchbundle: error: " + message), err
+    assert list(tmp_path.iterdir()) == []
+
+
 @pytest.mark.parametrize("override, message", BAD, ids=[b[0] for b in BAD])
 def test_bad_value_stops_before_any_folder(override, message, monkeypatch, tmp_path, capsys):
     status = precheck(monkeypatch, tmp_path, override)
@@ -189,6 +204,50 @@ def test_analysis_writes_go_through_the_atomic_write(tmp_path, monkeypatch):
     with pytest.raises(OSError):
         jobs._write(tmp_path, "r.json", {"x": 2.0})
     assert json.loads((tmp_path / "r.json").read_text()) == {"x": 1.5}  # the old file, whole
+
+
+# Calls that write a file, and the two that are atomic in their own way.
+WRITERS = {"savefig", "mimsave", "imwrite", "write_text", "write_bytes", "save", "savez", "savez_compressed",
+           "dump", "to_csv", "screenshot"}
+OWN_WAY = {
+    ("render.py", "save"),  # the .vtm and its pieces: a temporary folder, renamed into place at the end
+    ("render.py", "screenshot"),  # return_img=True: an array, no file
+}
+
+
+def _unguarded_writes(root: Path) -> list[str]:
+    import ast
+
+    def atomic(node):
+        return any(isinstance(i.context_expr, ast.Call) and getattr(i.context_expr.func, "attr",
+                   getattr(i.context_expr.func, "id", "")) in ("atomic_path", "atomic_write") for i in node.items)
+
+    hits = []
+    for path in sorted(root.rglob("*.py")):
+        if path == root / "io.py":  # the atomic write itself
+            continue
+
+        def visit(node, inside):
+            inside = inside or (isinstance(node, ast.With) and atomic(node))
+            if isinstance(node, ast.Call):
+                name = getattr(node.func, "attr", getattr(node.func, "id", ""))
+                mode = next((a.value for a in node.args[1:2] if isinstance(a, ast.Constant)), None)
+                mode = next((k.value.value for k in node.keywords if k.arg == "mode"
+                             and isinstance(k.value, ast.Constant)), mode)
+                writes = name in WRITERS or (name == "open" and isinstance(mode, str) and set(mode) & set("wax"))
+                if writes and not inside and (path.name, name) not in OWN_WAY:
+                    hits.append(f"{path.relative_to(root)}:{node.lineno}: {name}")
+            for child in ast.iter_child_nodes(node):
+                visit(child, inside)
+        visit(ast.parse(path.read_text()), False)
+    return hits
+
+
+def test_every_file_is_written_through_the_atomic_write():
+    """The README says every file is written to a temporary name and renamed
+    (issue 16 item 3). Found by this scan: the material-recovery job wrote its
+    JSON with write_text and its figure with a bare savefig."""
+    assert _unguarded_writes(ROOT / "torchbundle") == []
 
 
 def test_read_only_resume_of_a_complete_run_skips(tmp_path, monkeypatch, capsys):
@@ -367,3 +426,66 @@ def test_a_large_sweep_checks_each_value_of_each_key(monkeypatch):
     assert combos[0] == ["loads.nx=0.1", "lattice.n=6", "render=off"]
     assert ["loads.nx=0.1", "lattice.n=1", "render=off"] in combos and len(combos) == 4
     assert len(app_main._expand(["loads.nx=0.1,0.2", "lattice.n=6,7"], multirun=True)) == 4  # the product
+
+
+# -- issue 16: Ctrl-C at any point after start-up ---------------------------------
+def _interrupt_lbfgs(monkeypatch):
+    """Ctrl-C while ``torch.optim.LBFGS(...)`` first imports torch._dynamo
+    (several seconds on a loaded machine, before the solver's own handler)."""
+    import torch
+
+    def lbfgs(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(torch.optim, "LBFGS", lbfgs)
+
+
+def _interrupt_solve(monkeypatch):
+    """Ctrl-C while the solver iterates: the best state so far rides on the exception."""
+    real = cli.minimize
+
+    def minimize(*a, callback=None, **k):
+        def stop(info):
+            if info.iteration >= 2:
+                raise KeyboardInterrupt
+        return real(*a, callback=stop, **k)
+    monkeypatch.setattr(cli, "minimize", minimize)
+
+
+def _interrupt_write(monkeypatch):
+    def save(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(cli, "save_solve", save)
+
+
+def _interrupt_precheck(monkeypatch):
+    def check(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(app_main, "_check_all", check)
+
+
+@pytest.mark.parametrize("where", [_interrupt_precheck, _interrupt_lbfgs, _interrupt_solve, _interrupt_write],
+                         ids=["precheck", "dynamo_import", "solve", "write"])
+def test_ctrl_c_anywhere_after_start_up_is_one_line_and_status_130(tmp_path, monkeypatch, capsys, where):
+    """A Ctrl-C in torch.optim's first import of torch._dynamo came before the
+    solver's interrupt handler and ended in a traceback (issue 16); at every
+    point after start-up the command line now ends in one line and status
+    130, and a second Ctrl-C while it exits is ignored."""
+    import signal
+
+    handlers = []
+    monkeypatch.setattr(signal, "signal", lambda sig, h: handlers.append((sig, h)))  # not this pytest process's
+    where(monkeypatch)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", ["torchbundle", *TINY, "solver.method=lbfgs", "solver.log_every=1",
+                                      f"hydra.run.dir={tmp_path / 'run'}"])
+    with pytest.raises(SystemExit) as e:
+        app_main.main()
+    assert e.value.code == 130
+    err = capsys.readouterr().err
+    lines = [line for line in err.strip().splitlines() if "iter " not in line]
+    assert len(lines) == 1 and lines[0].startswith("torchbundle: interrupted (KeyboardInterrupt)"), err
+    assert "Traceback" not in err
+    assert (signal.SIGINT, signal.SIG_IGN) in handlers
+    if where is _interrupt_solve:
+        assert "best energy so far" in lines[0]
+    assert not (tmp_path / "run" / "summary.json").exists()

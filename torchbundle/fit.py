@@ -39,6 +39,7 @@ import logging
 import numpy as np
 import torch
 
+from ._checks import check_number, check_real
 from .implicit import HessianSolver, NotAMinimumError, attach, detached, jacobian, refine
 from .model import Model
 
@@ -216,17 +217,13 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
     names = list(params0)
     p0 = []
     for k in names:
-        v = params0[k]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise TypeError(f"params0[{k!r}] must be a finite number, got {v!r}")
-        p0.append(float(v))
+        p0.append(check_real(f"params0[{k!r}]", params0[k], "a finite number"))
     p0 = np.array(p0)
     bounds = dict(bounds or {})
     unknown = sorted(set(bounds) - set(names))
     if unknown:
         raise ValueError(f"bounds: unknown parameter(s) {unknown}; the parameters are {names}")
-    if isinstance(first_step, bool) or not isinstance(first_step, (int, float)) or not first_step > 0:
-        raise ValueError(f"first_step must be a positive number, got {first_step!r}")
+    first_step = check_number("first_step", first_step, lambda v: v > 0, "a positive number")
     scale = np.where(p0 != 0, np.abs(p0), 1.0)
     if isinstance(log, bool):
         logs = np.array([log] * len(names))
@@ -265,10 +262,9 @@ def fit(build: Callable[[dict], Model], observations, params0: Mapping[str, floa
         else:
             sb.append((None if lo is None else lo / scale[j] / first_step,
                        None if hi is None else hi / scale[j] / first_step))
-    if not (residual_variance == "estimate" or (isinstance(residual_variance, (int, float))
-                                                and not isinstance(residual_variance, bool)
-                                                and residual_variance > 0)):
-        raise ValueError(f"residual_variance must be 'estimate' or a positive number, got {residual_variance!r}")
+    if not (isinstance(residual_variance, str) and residual_variance == "estimate"):
+        residual_variance = check_number("residual_variance", residual_variance, lambda v: v > 0,
+                                         "'estimate' or a positive number")
     obs = _observations(observations)
     solve_kwargs = {"method": "scipy", "max_iter": 20000, "gtol": max(gtol, 1e-7), **(solve_kwargs or {})}
     implicit_kwargs = dict(implicit_kwargs or {})
@@ -545,9 +541,13 @@ def recover_material(outdir=None, **params) -> dict:
         import json
         from pathlib import Path
 
+        from .io import atomic_write
+
         outdir = Path(outdir)
         outdir.mkdir(parents=True, exist_ok=True)
-        (outdir / "recover_material.json").write_text(json.dumps(rec, indent=2, default=float))
+        text = json.dumps(rec, indent=2, default=float)
+        with atomic_write(outdir / "recover_material.json", "w") as f:  # a killed job leaves the old file or none
+            f.write(text)
         recovery_figure(rec, target, true_model.positions(result.q)[..., 1:, :].detach(), x_true,
                         outdir / "recover_material.png")
     return rec
@@ -597,7 +597,9 @@ def recovery_figure(rec: dict, target: torch.Tensor, fitted_x: torch.Tensor, tru
     ax[2].set_ylabel("distance from the axis, one sheath filament")
     ax[2].set_title("observed (dots), truth (solid), fitted (dashed)")
     ax[2].legend(fontsize=7)
-    fig.savefig(path, dpi=120)
+    from .analysis.plots import save_figure
+
+    save_figure(fig, path, dpi=120)
 
 
 def recover_material_job(cfg, outdir) -> dict:

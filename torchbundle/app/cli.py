@@ -30,12 +30,13 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from .. import IterationInfo, Result, minimize  # the package root's names (the solvers' home may move)
+from .._checks import is_integer, is_real
 from .._version import __version__
 from ..boundary import BoundaryCondition, Pinned
 from ..energy import EnergyTerm
 from ..io import remove_stale_temporaries, save_solve, write_json
 from ..lattice import Lattice, TriangulatedLattice
-from ..model import Model
+from ..model import Model, _check_coefficients_fit
 from . import config as _config
 
 log = logging.getLogger("torchbundle")
@@ -243,6 +244,18 @@ def _compatible(term: EnergyTerm, node, path: str, lattice: Lattice) -> None:
                                           f"not lattice={lattice.kind}{hint}")
 
 
+def _fits(term, node, path: str, dtype) -> None:
+    """A coefficient that overflows ``dtype`` (loads.nx=1e39 with dtype=float32)
+    is a :class:`ConfigError` naming its config key; Model would name only the
+    term and its Python argument."""
+    try:
+        _check_coefficients_fit([term], dtype)
+    except ValueError as exc:
+        bad = next(c for c in term.coefficient_names
+                   if not bool(torch.isfinite(getattr(term, c).detach().to(dtype)).all()))
+        raise ConfigError(_config_key(node, path, bad) if bad in node else path, str(exc)) from None
+
+
 def build_model(cfg, **overrides) -> Model:
     """The :class:`Model` of a scene, built by ``instantiate``: the lattice
     node, each ``cfg.scene_terms`` node (the built-in terms, from the term
@@ -268,6 +281,7 @@ def build_model(cfg, **overrides) -> Model:
     elif not isinstance(lattice, Lattice):
         raise TypeError(f"lattice must be a torchbundle Lattice, got {type(lattice).__name__}")
     symbols = {k: v for k, v in overrides.items() if k in SYMBOL_KEYS}
+    dtype = overrides.get("dtype") or _dtype(cfg)
 
     terms: list[EnergyTerm] = []
     for name, node in (cfg.get("scene_terms") or {}).items():
@@ -278,6 +292,7 @@ def build_model(cfg, **overrides) -> Model:
         if not isinstance(term, EnergyTerm):
             raise ConfigError(f"{path}._target_", f"{node._target_} made a {type(term).__name__}, not an EnergyTerm")
         _compatible(term, node, path, lattice)
+        _fits(term, node, path, dtype)
         terms.append(term)
     terms += extra_terms(cfg)
     terms += list(overrides.get("terms", []) or [])
@@ -292,13 +307,13 @@ def build_model(cfg, **overrides) -> Model:
         if not isinstance(cond, BoundaryCondition):
             raise ConfigError(f"bc.conditions.{name}._target_",
                               f"{node._target_} made a {type(cond).__name__}, not a BoundaryCondition")
+        _fits(cond, node, f"bc.conditions.{name}", dtype)
         pinned = pinned or isinstance(cond, Pinned)
         boundary.append(cond)
     twist = overrides.get("twist", bc.get("twist", 0.0) if bc is not None else 0.0)
     if _nonzero(twist) and not pinned:
         raise ConfigError("bc.twist", "turns the pinned end: it needs a pinned end (bc=pinned, clamped_pinned "
                                       "or joint_pinned)")
-    dtype = overrides.get("dtype") or _dtype(cfg)
     scaling = str(_config.plain(cfg.material.get("scaling", "thesis"))) if cfg.get("material") else "thesis"
     return Model(lattice, terms, boundary=boundary, skip_zero=True, dtype=dtype, scaling=scaling)
 
@@ -533,8 +548,7 @@ def _positive(s, key, kind=float, allow_none=False, low=0.0, strict=True):
     v = s.get(key)
     if v is None and allow_none:
         return
-    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v)) and (
-        float(v) > low if strict else float(v) >= low)
+    ok = is_real(v) and math.isfinite(float(v)) and (float(v) > low if strict else float(v) >= low)
     if kind is int:
         ok = ok and float(v) == int(v)
     if not ok:
@@ -558,7 +572,7 @@ def validate(cfg) -> Model | None:
         raise ConfigError("name", f"must be one folder name of letters, digits and . _ + = , - @ "
                                   f"(no / or ..), got {name!r}")
     threads = cfg.get("threads", 1)
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+    if not is_integer(threads) or threads < 1:
         raise ConfigError("threads", f"must be an integer >= 1, got {threads!r}")
     _resume_mode(cfg)
     job = cfg.get("job", "solve")
