@@ -130,8 +130,8 @@ def main(quick: bool = False) -> dict:
                elastica_exact=elastica_shortening(1.1))
     save("pareto", out)
     plot(rows)
-    print("\n## Run time against error (3x8x20 bundle, Nx = 0.3, seed 0; reference: trust-krylov, gradient RMS "
-          f"{reference['grad_rms']:.1e})")
+    print("\n## Run time against error (3x8x20 bundle, Nx = 0.3, seed 0; reference: Newton, gradient RMS "
+          f"{reference['grad_rms']:.1e}, {reference['status']})")
     print(table(rows, ["solver", "dtype", "mode", "gtol", "wall_s", "evaluations", "energy_error", "position_error",
                        "converged", "pareto"],
                 {"gtol": ".0e", "wall_s": ".2f", "energy_error": ".1e", "position_error": ".1e"}))
