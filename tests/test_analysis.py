@@ -242,7 +242,7 @@ def test_cli_summary_carries_label_and_measures(tmp_path):
             "solver.gtol=1e-5", "solver.time_limit=null", "render=off", f"outdir={tmp_path}",
             # a fixed material, so the test does not follow the calibrated defaults
             "material.b_int=1.0", "material.b_ext=10.0", "material.k=0.01", "material.c1=1e-3", "material.c2=1.0",
-            "material.c3=1000.0", "bc=clamped_pinned"])
+            "material.c3=1000.0", "bc=clamped_clamped"])
     s = cli.run(cfg)
     on_disk = json.loads((tmp_path / "summary.json").read_text())
     assert s["label"] == on_disk["label"] == "pinched"

@@ -61,7 +61,9 @@ BAD = [
     ("resume=maybe", "resume: must be true"),
     ("name=../../x", "name: must be one folder name"),
     ("name=a/b", "name: must be one folder name"),
-    ("bc=clamped", None),  # fine: checked to pass
+    ("bc=rotation", None),  # fine: checked to pass
+    ("bc=clamped", "bc=clamped: no such bc"),  # a name from before the bc options named their ends
+    ("bc.clamp=glue", "bc.clamp: Invalid value 'glue', expected one of [penalty, joint]"),
     ("lattice=round", "lattice=round: no such lattice"),
     ("experiment=nope", "experiment=nope: no such experiment"),
 ]

@@ -12,7 +12,7 @@ EULER = {
     "pinned_pinned": (lambda: [tb.Pinned(1e8)], math.pi ** 2),
     "clamped_pinned": (lambda: [tb.ClampedJoint(end="base"), tb.Pinned(1e8)], 4.493409457909064 ** 2),
     "clamped_clamped": (lambda: [tb.ClampedJoint(), tb.Pinned(1e8)], 4 * math.pi ** 2),
-    # both ends clamped, the far one free to slide sideways (what bc=clamped alone builds)
+    # both ends clamped, the far one free to slide sideways (what bc=rotation builds)
     "clamped_guided": (lambda: [tb.ClampedJoint()], math.pi ** 2),
 }
 

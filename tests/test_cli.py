@@ -2,6 +2,7 @@
 import csv
 import json
 import logging
+import math
 import os
 import subprocess
 import sys
@@ -70,9 +71,9 @@ def test_every_group_option_composes_and_builds(lattice, bc, points_csv):
         assert cfg.render.enabled is (render == "on")
         model = cli.build_model(cfg)
         names = [t.name for t in model.terms]
-        clamp = {"clamped": "clamped", "clamped_pinned": "clamped", "joint": "clamped_joint",
-                 "joint_pinned": "clamped_joint"}.get(bc)
-        assert (clamp is None or clamp in names) and ("pinned" in names) is bc.endswith("pinned")
+        clamped = bc in ("clamped_clamped", "clamped_pinned", "clamped_free", "rotation")
+        assert ("clamped" in names) is clamped and "clamped_joint" not in names  # bc.clamp=penalty, the default
+        assert ("pinned" in names) is (bc in ("clamped_clamped", "clamped_pinned", "pinned_pinned"))
         assert model.lattice.kind == {"hexagonal": "triangulated"}.get(lattice, lattice)
 
 
@@ -100,7 +101,7 @@ def test_defaults_and_schema():
     # The values live once, in the YAML files; the composed config carries them, typed.
     cfg = make_cfg()
     top = OmegaConf.load(CONF / "config.yaml")
-    for group, option in (("lattice", "axisymmetric"), ("bc", "clamped_pinned"), ("solver", "auto"),
+    for group, option in (("lattice", "axisymmetric"), ("bc", "clamped_clamped"), ("solver", "auto"),
                           ("render", "on")):
         for k, v in OmegaConf.load(CONF / group / f"{option}.yaml").items():
             if k != "defaults":
@@ -171,13 +172,87 @@ def test_bad_override_fails_on_the_command_line(tmp_path, monkeypatch, capsys, o
     assert not (tmp_path / "run").exists()
 
 
+# -- the bc options name what they build ----------------------------------------------
+BC_OPTIONS = ("clamped_clamped", "clamped_pinned", "pinned_pinned", "clamped_free", "rotation")
+# Euler load P L²/B of each option's column (docs/model.md §4); clamped-pinned from tan(βL) = βL.
+BC_EULER = {"clamped_free": math.pi ** 2 / 4, "pinned_pinned": math.pi ** 2, "clamped_pinned": 4.493409457909064 ** 2,
+            "clamped_clamped": 4 * math.pi ** 2, "rotation": math.pi ** 2}
+
+
+def test_bc_options_are_the_five_end_conditions():
+    assert tuple(sorted(_options("bc"))) == tuple(sorted(BC_OPTIONS))
+    built = {}
+    for bc in BC_OPTIONS:
+        for clamp in ("penalty", "joint"):
+            m = cli.build_model(make_cfg(f"bc={bc}", f"bc.clamp={clamp}"))
+            built[bc, clamp] = [(t.name, t.end) for t in m.terms if isinstance(t, tb.BoundaryCondition)]
+    for clamp, name in (("penalty", "clamped"), ("joint", "clamped_joint")):
+        assert built["clamped_clamped", clamp] == [(name, "both"), ("pinned", "far")]
+        assert built["clamped_pinned", clamp] == [(name, "base"), ("pinned", "far")]
+        assert built["pinned_pinned", clamp] == [("pinned", "far")]
+        assert built["clamped_free", clamp] == [(name, "base")]
+        assert built["rotation", clamp] == [(name, "both")]
+
+
+@pytest.mark.parametrize("bc", BC_OPTIONS)
+def test_bc_option_has_its_euler_load_through_the_config(bc):
+    """Each option's critical load of one filament (bc.clamp=joint), built by the config
+    builder, is its textbook Euler load to a few %: at n = 12 the joint clamp's discrete
+    column is softer by -0.14% (clamped-free) to -2.3% (clamped-clamped), O(1/n²)
+    (tests/test_boundary.py measures the order with the terms built directly)."""
+    B, L, n = 0.7, 1.3, 12
+    exact = BC_EULER[bc] * B / L ** 2
+    cfg = make_cfg("lattice=cartesian", "lattice.l=1", "lattice.m=1", f"lattice.n={n}", f"lattice.length={L}",
+                   f"material.b_int={B}", f"material.b_ext={B}", "material.k=0", "material.c1=0",
+                   "material.c3=1e8", "loads.np=0", f"bc={bc}", "bc.clamp=joint")
+    build = lambda P: cli.build_model(cfg, nx=P)  # noqa: E731
+    assert [t.name for t in build(1.0).terms if t.name not in ("clamped_joint", "pinned")] == ["bending", "axial"]
+    pc = tb.stability.critical_load(build, 0.85 * exact, 1.05 * exact, rtol=1e-7, method="dense")
+    err = (pc - exact) / exact
+    bound = {"clamped_clamped": 0.025, "clamped_pinned": 0.015}.get(bc, 0.007)
+    assert -bound < err < 0, (bc, err)  # measured -0.0226, -0.0139, -0.0057, -0.0014, -0.0057
+
+
+THESIS_ENDS = {"rotation": lambda c3: [tb.Clamped(c3)], "clamped_clamped": lambda c3: [tb.Clamped(c3), tb.Pinned(c3)]}
+
+
+@pytest.mark.parametrize("scene", ["thesis/fig8_3_torsional", "thesis/fig6_7_rotation", "thesis/fig6_1_pinched"])
+def test_thesis_scene_energy_is_the_thesis_clamp(scene):
+    """The renamed bc options build what the thesis scenes had: the 4.3 column is the penalty
+    clamp on both end edges and the pinned far end (now bc=clamped_clamped), the 6.2 rotation
+    scenes the clamp alone (bc=rotation); the energy at a random state is the same to the last bit."""
+    cfg = make_cfg(f"experiment={scene}")
+    m = cli.build_model(cfg)
+    c3 = float(cfg.material.c3)
+    bc = str(cfg.bc.kind)
+    assert bc == ("rotation" if "rotation" in scene else "clamped_clamped")
+    ref = tb.Model(m.lattice, [t for t in m.terms if not isinstance(t, tb.BoundaryCondition)],
+                   boundary=THESIS_ENDS[bc](c3), scaling="thesis", dtype=m.dtype)
+    q = m.initial_state(3, 0.2)
+    assert float(m.energy(q)) == float(ref.energy(q))
+    assert [t.name for t in m.terms] == [t.name for t in ref.terms]
+
+
+def test_old_bc_names_fail_listing_the_new_ones(monkeypatch, capsys, tmp_path):
+    from torchbundle.app import main as app_main
+
+    monkeypatch.chdir(tmp_path)
+    for old in ("clamped", "joint", "joint_pinned", "pinned"):
+        with pytest.raises(SystemExit) as e:
+            app_main.precheck([f"bc={old}"])
+        assert e.value.code == 2
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert lines[0] == f"torchbundle: error: bc={old}: no such bc", lines
+        assert lines[1].strip() == "available: " + ", ".join(sorted(BC_OPTIONS)), lines
+
+
 def test_bad_values_raise_naming_the_key(points_csv, tmp_path):
     with pytest.raises(ValueError, match="loads.np: radial_pinch acts on the .* not lattice=cartesian"):
         cli.build_model(make_cfg("lattice=cartesian", "loads.np=0.1"))
     with pytest.raises(ValueError, match="loads.ny/loads.nz: pinch acts on the cartesian lattices only"):
         cli.build_model(make_cfg("loads.ny=0.1"))
     with pytest.raises(ValueError, match="bc.twist: turns the pinned end: it needs a pinned end"):
-        cli.build_model(make_cfg("bc=clamped", "bc.twist=0.1"))
+        cli.build_model(make_cfg("bc=rotation", "bc.twist=0.1"))
     with pytest.raises(ConfigCompositionException, match="Could not find 'lattice/round'"):
         make_cfg("lattice=round")
     with pytest.raises(ConfigCompositionException, match="Could not find 'bc/glued'"):
@@ -227,12 +302,12 @@ def test_build_model_assembles_only_nonzero_terms():
     assert float(m.term("axial").force) == 0.3 and float(m.term("radial_pinch").force) == 0.1
     assert float(m.term("bending").b_ext) == cfg_value("material.b_ext")
     assert float(m.term("pinned").c3) == cfg_value("material.c3")
-    m = cli.build_model(make_cfg("lattice=cartesian", "loads.nx=0", "loads.np=0", "loads.nz=0.02", "bc=pinned",
+    m = cli.build_model(make_cfg("lattice=cartesian", "loads.nx=0", "loads.np=0", "loads.nz=0.02", "bc=pinned_pinned",
                                  "loads.nrot=0.01", "material.c1=0", "bc.twist=0.1"))
     assert names(m) == ["bending", "springs", "pinch", "rotation", "pinned"]
     assert float(m.term("pinch").force_y) == 0.0 and float(m.term("pinch").force_z) == 0.02
     assert float(m.term("pinned").twist) == 0.1
-    m = cli.build_model(make_cfg("bc=joint", "loads.np=0"))
+    m = cli.build_model(make_cfg("bc=rotation", "bc.clamp=joint", "loads.np=0"))
     assert names(m) == ["bending", "springs", "non_overlap", "axial", "clamped_joint"]
     m = cli.build_model(make_cfg("dtype=float32"))
     assert m.dtype == torch.float32

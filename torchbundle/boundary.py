@@ -128,3 +128,20 @@ class ClampedJoint(BoundaryCondition):
         rho = half_angle_ratio(zero, zero, ends_th, ends_ph).sum(-1)  # (..., F)
         b = self.bending.stiffness(geom.lattice)
         return (4.0 / geom.lattice.r) * (b * rho).sum(-1)
+
+
+#: How a clamped end is modelled (``clamp``'s values; the command line's ``bc.clamp``).
+CLAMPS = ("penalty", "joint")
+
+
+def clamp(kind: str = "penalty", c3=1e3, end: str = "both") -> BoundaryCondition:
+    """The clamp of the ends ``end``: ``kind="penalty"`` is the thesis's
+    :class:`Clamped` ``(c3, end)``, ``"joint"`` is :class:`ClampedJoint`
+    ``(end)`` (``c3`` unused: its stiffness is the model's bending). The
+    command line's bc options place it (``conf/term_catalogue/clamp.yaml``,
+    ``kind: ${bc.clamp}``), so ``bc.clamp=joint`` turns every clamped end of
+    any bc option into the O(1/n²) joint clamp."""
+    kind = getattr(kind, "value", kind)  # a config's Enum member
+    if kind not in CLAMPS:
+        raise ValueError(f"clamp must be one of {CLAMPS}, got {kind!r}")
+    return Clamped(c3, end=end) if kind == "penalty" else ClampedJoint(end=end)

@@ -37,7 +37,7 @@ def pinned_term(model: Model) -> Pinned:
         if isinstance(t, Pinned):
             return t
     raise ValueError("model: torsion by displacement turns the pinned end, but the model has no Pinned "
-                     "condition (bc=pinned or bc=clamped_pinned)")
+                     "condition (bc=clamped_clamped, clamped_pinned or pinned_pinned)")
 
 
 def set_twist(model: Model, angle) -> None:

@@ -296,8 +296,8 @@ def build_model(cfg, **overrides) -> Model:
         boundary.append(cond)
     twist = overrides.get("twist", bc.get("twist", 0.0) if bc is not None else 0.0)
     if _nonzero(twist) and not pinned:
-        raise ConfigError("bc.twist", "turns the pinned end: it needs a pinned end (bc=pinned, clamped_pinned "
-                                      "or joint_pinned)")
+        raise ConfigError("bc.twist", "turns the pinned end: it needs a pinned end (bc=clamped_clamped, "
+                                      "clamped_pinned or pinned_pinned)")
     dtype = overrides.get("dtype") or _dtype(cfg)
     scaling = str(_config.plain(cfg.material.get("scaling", "thesis"))) if cfg.get("material") else "thesis"
     return Model(lattice, terms, boundary=boundary, skip_zero=True, dtype=dtype, scaling=scaling)

@@ -5,7 +5,8 @@
 (``lattice/<kind>_schema``), so every group option and override is merged
 into these dataclasses: ``lattice.n=abc``, a misspelt key or a value outside
 a fixed set of choices (the :class:`enum.Enum` fields: ``solver.method``,
-``solver.coordinates``, ``render.field``, ``dtype``) fails at start-up with
+``solver.coordinates``, ``render.field``, ``dtype``, ``bc.clamp``,
+``material.scaling``, ``material.cut``) fails at start-up with
 the key and the allowed values, before any folder is made
 (:mod:`torchbundle.app.main`). Ranges and scene compatibility are checked by
 :func:`torchbundle.app.cli.validate`.
@@ -65,6 +66,11 @@ class Scaling(_Choice):
 class Cut(_Choice):
     achiral = "achiral"
     thesis = "thesis"
+
+
+class Clamp(_Choice):
+    penalty = "penalty"
+    joint = "joint"
 
 
 class DType(_Choice):
@@ -174,15 +180,26 @@ class MaterialConfig:
 
 @dataclass
 class BCConfig:
-    """Far-end conditions (docs/model.md §4): ``conditions``, a mapping of
-    ``_target_`` nodes (boundary conditions) from the term catalogue; the
-    ``bc`` option names the set (``clamped``, ``pinned``, ``clamped_pinned``,
-    ``joint``, ``joint_pinned``; ``joint`` is ``ClampedJoint``, O(1/n²) Euler
-    loads). ``twist``: the pinned end cross-section's prescribed rotation
-    angle about +x (radians). ``kind``: the option's name (recorded in
-    ``summary.json``; not used to build)."""
+    """End conditions (docs/model.md §4, docs/cli.md): ``conditions``, a mapping
+    of ``_target_`` nodes (boundary conditions) from the term catalogue. The
+    ``bc`` option names what it builds (``kind``, recorded in
+    ``summary.json``; not used to build):
+
+    ``clamped_clamped`` (both ends clamped, far end pinned; the thesis's
+    column, 4π²B/L²), ``clamped_pinned`` (base clamped, far end pinned,
+    ≈ 2.046π²B/L²), ``pinned_pinned`` (far end pinned, π²B/L²),
+    ``clamped_free`` (base clamped only, π²B/4L²) and ``rotation`` (both ends
+    clamped, far end free to move sideways and turn: the rotation scenes,
+    thesis 6.2; π²B/L²).
+
+    ``clamp``: how a clamped end is modelled: ``penalty`` (the thesis's
+    ``Clamped(c3)``: the end edge held along +x, Euler loads O(1/n)) or
+    ``joint`` (``ClampedJoint``: a fixed tangent beyond the end, O(1/n²)).
+    ``twist``: the pinned end cross-section's prescribed rotation angle
+    about +x (radians)."""
 
     kind: str = MISSING
+    clamp: Clamp = Clamp.penalty
     twist: float = 0.0
     conditions: Dict[str, Any] = dataclasses.field(default_factory=dict)
 

@@ -9,7 +9,7 @@
 defaults:
   - torchbundle_schema
   - lattice: axisymmetric
-  - bc: clamped_pinned
+  - bc: clamped_clamped
   - solver: auto
   - render: "on"
   # The scene's built-in energy terms, instantiated from the catalogue; a term whose

@@ -10,7 +10,7 @@ defaults:
   # conf/term_catalogue/containment.yaml, placed under params so that terms can list it.
   - /term_catalogue@params.term_library.containment: containment
   - override /lattice: axisymmetric
-  - override /bc: clamped_pinned
+  - override /bc: clamped_clamped
 
 name: custom_term
 loads:

@@ -6,7 +6,7 @@
 #   python -m torchbundle experiment=analysis/euler_validation
 defaults:
   - override /lattice: cartesian
-  - override /bc: pinned
+  - override /bc: pinned_pinned
   - override /render: "off"
 
 name: euler_validation

@@ -3,7 +3,7 @@
 # condition: the far ends of the filaments diverge.
 defaults:
   - override /lattice: cartesian
-  - override /bc: clamped
+  - override /bc: rotation
 
 name: fig6_11_divergence
 material:

@@ -3,7 +3,7 @@
 # (compare fig6_11_divergence).
 defaults:
   - override /lattice: cartesian
-  - override /bc: clamped
+  - override /bc: rotation
 
 name: fig6_12_stiff_springs
 material:

@@ -2,7 +2,7 @@
 # Thesis Figure 6.1: a pinched Cartesian bundle, Nx=0, Ny=Nz=0.0625.
 defaults:
   - override /lattice: cartesian
-  - override /bc: clamped_pinned
+  - override /bc: clamped_clamped
 
 name: fig6_1_pinched
 loads:

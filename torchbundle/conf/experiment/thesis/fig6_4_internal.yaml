@@ -5,7 +5,7 @@
 # interior buckles with an almost undeformed boundary only from L = 3.2.
 defaults:
   - override /lattice: cartesian
-  - override /bc: clamped_pinned
+  - override /bc: clamped_clamped
 
 name: fig6_4_internal
 lattice:

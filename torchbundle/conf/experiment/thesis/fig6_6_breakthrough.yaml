@@ -2,7 +2,7 @@
 # Thesis Figure 6.6: breakthrough buckling, Nx=0.5625, Ny=Nz=0.00625.
 defaults:
   - override /lattice: cartesian
-  - override /bc: clamped_pinned
+  - override /bc: clamped_clamped
 
 name: fig6_6_breakthrough
 loads:

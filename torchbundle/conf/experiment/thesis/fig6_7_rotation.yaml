@@ -3,7 +3,7 @@
 # condition (thesis 6.2), so the far end can turn.
 defaults:
   - override /lattice: cartesian
-  - override /bc: clamped
+  - override /bc: rotation
 
 name: fig6_7_rotation
 loads:

@@ -2,7 +2,7 @@
 # Thesis Figure 8.3: torsional buckling of the 5x15 bundle, Nx=0.4, Np=0.1.
 defaults:
   - override /lattice: axisymmetric
-  - override /bc: clamped_pinned
+  - override /bc: clamped_clamped
 
 name: fig8_3_torsional
 lattice:

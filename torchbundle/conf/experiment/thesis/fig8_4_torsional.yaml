@@ -2,7 +2,7 @@
 # Thesis Figure 8.4: torsional buckling of the 5x15 bundle, Nx=0.5, Np=0.1.
 defaults:
   - override /lattice: axisymmetric
-  - override /bc: clamped_pinned
+  - override /bc: clamped_clamped
 
 name: fig8_4_torsional
 lattice:

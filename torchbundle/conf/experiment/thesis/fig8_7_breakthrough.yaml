@@ -2,7 +2,7 @@
 # Thesis Figure 8.7: breakthrough buckling, Nx=0.7, Np=0.1.
 defaults:
   - override /lattice: axisymmetric
-  - override /bc: clamped_pinned
+  - override /bc: clamped_clamped
 
 name: fig8_7_breakthrough
 loads:

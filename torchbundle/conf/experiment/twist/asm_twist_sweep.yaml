@@ -8,7 +8,7 @@
 #   python -m torchbundle experiment=twist/asm_twist_sweep
 defaults:
   - override /lattice: axisymmetric
-  - override /bc: clamped_pinned
+  - override /bc: clamped_clamped
   - override /solver: scipy
 
 name: asm_twist_sweep
