@@ -278,3 +278,117 @@ def test_sheath_turned_more_than_interior_is_rotated_not_torsional(asm):
     frac2 = torch.where(asm.boundary, 0.0, 1.0).to(torch.float64) * (1 + ring.to(torch.float64))
     y = nodes(asm, lambda k, p0: rotate(p0, 0.1 * frac2[:, None] * torch.sin(math.pi * k[..., 0] / n)))
     assert classify_positions(asm, y).label == "torsional_buckling"
+
+
+# -- the pinched rule: a pinch that squeezes the interior affinely is not a buckle (issue 13 item 5) --
+def test_affine_squeeze_measure():
+    for lat in (tb.AxisymmetricLattice(4, 8, 12, 6.0), tb.CartesianLattice(5, 5, 12, 6.0)):
+        n = lat.n
+        bump = torch.sin(math.pi * torch.arange(n + 1, dtype=torch.float64) / n)
+        # an unequal squeeze in y and z (a face pinch with N_y != N_z) is affine too
+        x = nodes(lat, lambda k, p0: p0 * (1 - torch.tensor([0.1, 0.2], dtype=torch.float64)
+                                             * torch.sin(math.pi * k / n)))
+        ratio, strain, res = M.affine_squeeze(x, lat)
+        assert float(ratio) < 1e-12 and float(res.abs().max()) < 1e-12
+        assert torch.allclose(strain, -0.15 * bump, atol=1e-12)
+        # a turn of each section is no squeeze, whatever its size
+        x = nodes(lat, lambda k, p0: rotate(p0, 0.05 * torch.sin(math.pi * k[..., 0] / n)))
+        ratio, strain, _ = M.affine_squeeze(x, lat)
+        assert float(ratio) > 0.99 and float(strain.abs().max()) < 2e-3
+    lat = tb.AxisymmetricLattice(4, 8, 12, 6.0)
+    assert float(M.affine_squeeze(lat.reference_positions(), lat)[0]) == 0.0
+
+
+def squeezed_sheath(lat, sheath=0.3, interior=0.1):
+    """The sheath squeezed radially by ``sheath`` of its radius at mid-length, the interior by
+    ``interior``: a pinch (the loaded sheath moves most), affine inside, not across the sheath."""
+    n = lat.n
+    s = torch.where(lat.boundary, sheath, interior).to(torch.float64)
+    return nodes(lat, lambda k, p0: (1 - s[:, None, None] * torch.sin(math.pi * k / n)) * p0)
+
+
+def test_pinch_squeezing_the_interior_affinely_is_pinched_not_a_buckle():
+    lat = tb.AxisymmetricLattice(4, 8, 12, 6.0)
+    x = squeezed_sheath(lat)
+    c = classify_positions(lat, x)
+    m = c.measures[0]
+    # the whole-section linear fit cannot follow both strains: the old rule saw a buckle
+    assert m["max_nonaffine_deflection_interior"] > Thresholds().buckle * lat.length
+    assert classify_positions(lat, x, affine=0.0).label in ("internal_buckling", "torsional_buckling")
+    assert c.label == "pinched" and m["affine_squeeze_residual"] < 1e-12 and m["squeeze_strain_min"] < -0.09
+    # the Cartesian face pinch of Figure 6.1, faces squeezed more than the interior
+    cart = tb.CartesianLattice(5, 5, 12, 6.0)
+    assert classify_positions(cart, squeezed_sheath(cart)).label == "pinched"
+
+
+def test_buckled_interior_inside_a_pinch_is_internal_buckling():
+    lat = tb.AxisymmetricLattice(4, 8, 12, 6.0)
+    n = lat.n
+    bump = torch.sin(math.pi * torch.arange(n + 1, dtype=torch.float64) / n)
+    x = squeezed_sheath(lat)
+    g = torch.Generator().manual_seed(1)
+    _, er, _ = M.frame(lat)
+    kick = torch.randn(lat.num_filaments, 2, generator=g, dtype=torch.float64) * 0.1
+    kick = kick - 0.9 * (kick * er).sum(-1, keepdim=True) * er  # mostly not along the radius ...
+    kick = kick + 0.1 * er  # ... and outward: filaments bunching on their own, not a squeeze
+    x[~lat.boundary, :, 1:] += kick[~lat.boundary][:, None, :] * bump[None, :, None]
+    c = classify_positions(lat, x)
+    assert c.measures[0]["affine_squeeze_residual"] > 0.5
+    assert c.label in ("internal_buckling", "torsional_buckling")
+    # ... and a filament bent radially on its own, one per ring, is internal buckling
+    y = squeezed_sheath(lat)
+    ring = M.ring_index(lat)
+    for r in range(lat.l - 1):
+        f = int(torch.nonzero(ring == r)[0])
+        y[f, :, 1:] += 0.4 * er[f] * bump[:, None]
+    cy = classify_positions(lat, y)
+    assert cy.label == "internal_buckling" and cy.measures[0]["affine_squeeze_residual"] > 0.5
+    # a squeeze that shortens the interior filaments is a buckle (thesis 6.1), affine or not
+    z = squeezed_sheath(lat)
+    z[..., 0] *= 0.95
+    assert classify_positions(lat, z).label != "pinched"
+
+
+def test_rings_turning_inside_a_pinch_stay_torsional():
+    lat = tb.AxisymmetricLattice(4, 8, 12, 6.0)
+    n = lat.n
+    ring = M.ring_index(lat)
+    sign = torch.where(ring % 2 == 0, 1.0, -1.0).to(torch.float64)
+    # alternating senses, each ring's turn (0.2 rad) moving it more than the squeeze (0.1 of its radius):
+    # the buckling direction is read from the whole deflection (classify's "tangential" rule)
+    turn = torch.where(lat.boundary, 0.0, 0.2).to(torch.float64) * sign
+    s = torch.where(lat.boundary, 0.3, 0.1).to(torch.float64)
+    x = nodes(lat, lambda k, p0: rotate((1 - s[:, None, None] * torch.sin(math.pi * k / n)) * p0,
+                                        turn[:, None] * torch.sin(math.pi * k[..., 0] / n)))
+    c = classify_positions(lat, x)
+    assert c.label == "torsional_buckling" and c.alternating[0]
+    assert c.measures[0]["affine_squeeze_residual"] > 0.5
+    # one sense in every interior ring, by the same angle: the interior turns rigidly inside
+    # a still sheath; a turn is not a squeeze, so it stays torsional too
+    one = torch.where(lat.boundary, 0.0, 0.2).to(torch.float64)
+    y = nodes(lat, lambda k, p0: rotate((1 - s[:, None, None] * torch.sin(math.pi * k / n)) * p0,
+                                        one[:, None] * torch.sin(math.pi * k[..., 0] / n)))
+    cy = classify_positions(lat, y)
+    assert cy.label == "torsional_buckling" and not cy.alternating[0]
+
+
+def test_solved_radial_pinch_is_pinched_not_internal_buckling():
+    """A real solve (the command line's calibrated material, a 3x8 bundle, N_p = 0.3, no axial
+    load): the sheath moves in 7.7% and the interior follows affinely (residual 0.05 of its
+    deflection), more than the whole-section linear fit can follow (non-affine 0.011 > 0.005 L):
+    the old rules called it internal buckling."""
+    from hydra import compose, initialize_config_dir
+
+    from torchbundle.app import cli
+
+    with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
+        cfg = compose(config_name="config", overrides=["lattice.l=3", "lattice.m=8", "lattice.n=8", "loads.nx=0",
+                                                       "loads.np=0.3", "render=off"])
+    m = cli.build_model(cfg)
+    r = tb.minimize(m, m.initial_state(0), method="auto", gtol=1e-6)
+    assert r.status == "converged"
+    c = classify(m, r.q)
+    mm = c.measures[0]
+    assert c.label == "pinched" and mm["affine_squeeze_residual"] < 0.1 and mm["pinch_depth_max"] > 0.05
+    assert mm["max_nonaffine_deflection_interior"] > Thresholds().buckle * m.lattice.length
+    assert classify(m, r.q, affine=0.0).label == "internal_buckling"

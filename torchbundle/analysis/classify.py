@@ -1,28 +1,57 @@
 """What a configuration is doing: one behaviour label per scene (thesis 6.1, 8.1-8.2).
 
-Labels, checked in this order (the first that applies wins):
+Labels, checked in this order (the first that applies wins). Each rule quotes the
+thesis sentence it implements (docs/analysis.md has the same list).
 
 ``breakthrough``
-    Some spoke of filaments breaks through the boundary (thesis 8.2.2,
-    :func:`~torchbundle.analysis.measures.breakthrough`), and the breakthrough
-    is localised (the thesis's "localised external filament buckling", 6.1.2):
-    at most a fraction ``breakthrough_fraction`` of the spokes. A bundle that
+    Some spoke of filaments breaks through the boundary, and the breakthrough
+    is localised: at most a fraction ``breakthrough_fraction`` of the spokes.
+    Thesis 8.2.2: "at least one angular index j, every filament must have a
+    mean radial deformed distance greater than its undeformed radial
+    distance" (:func:`~torchbundle.analysis.measures.breakthrough`); 6.1.2:
+    "characterised by localised external filament buckling". A bundle that
     swells uniformly (the non-overlap penalty ``C1 exp(-C2 u)`` pushes an
     unloaded bundle outward) meets the literal criterion on every spoke.
 ``rotated``
-    The cross-sections turn about the axis (thesis 6.2): the boundary
-    filaments' mean rotation angle is above a threshold and at least the
-    interior's (checked right after breakthrough: the sheath is being
-    turned), or, without buckling, ``|mean twist|`` of the whole section is
-    above the threshold.
+    The cross-sections turn about the axis: the boundary filaments' mean
+    rotation angle is above a threshold and at least the interior's (checked
+    right after breakthrough: the sheath is being turned). Thesis 6.2: "This
+    was to allow for behaviour whereby one end of the bundle could rotate ...
+    rotation is clearly visible."
+``pinched`` (a pinch that is not a buckle)
+    The boundary moved inward, the interior's deflection is, to a tolerance,
+    the affine squeeze of each cross-section that a pinch produces
+    (:func:`~torchbundle.analysis.measures.affine_squeeze`: the symmetric
+    in-plane strain ``S_k`` of each layer fitted to the interior filaments
+    leaves a residual of at most ``affine`` of the deflection's RMS, and
+    ``S_k`` squeezes), and no interior filament shortens beyond
+    ``shortening``. Such a state is ``pinched`` even where its deflection
+    exceeds ``buckle``: thesis 6 (before 6.1): "The understanding of
+    pinching is relatively intuitive as the external boundary deforming
+    inwards", and 6.1: "we consider buckling to be behaviour which opposes a
+    lateral force by reducing the length of the bundle when projected along
+    the direction parallel to the applied load". Rings turning by different
+    amounts or in opposite senses are not an affine strain (the symmetric map
+    has no rotation part), so torsional buckling inside a pinched sheath
+    stays ``torsional_buckling``.
 ``torsional_buckling``
     Interior filaments are buckled (below) and at least half of them buckle
-    in the tangential direction (thesis 8.2.1). ``alternating`` says whether
-    consecutive rings turn in opposite directions.
+    in the tangential direction. Thesis 8.2.1: "the internal buckling
+    criterion was almost exclusively met by configurations which showed
+    internal filaments buckling in a direction orthogonal to the radius ...
+    henceforth be referred to as torsional buckling". ``alternating`` says
+    whether consecutive rings turn in opposite directions ("organised into
+    rings of alternating direction", 8.3).
 ``internal_buckling``
-    Interior filaments are buckled, not mainly tangentially (thesis 6.1.1).
+    Interior filaments are buckled, not mainly tangentially. Thesis 6.1.1:
+    "characterised by regions of high density bunching while the external
+    filaments showed very little deformation".
+``rotated`` (again)
+    Without buckling, ``|mean twist|`` of the whole section is above the
+    ``rotation`` threshold (thesis 6.2, as above).
 ``pinched``
-    The boundary moved inward (thesis 8.1).
+    The boundary moved inward by at least ``pinch`` (thesis 6, as above:
+    "the external boundary deforming inwards"; 8.1).
 ``straight``
     None of these.
 
@@ -74,6 +103,13 @@ class Thresholds:
             break through for the label ``breakthrough`` (default 0.5).
         handedness: a ring has a handedness when its mean tangential
             deflection exceeds ``handedness · L`` (default 1e-4).
+        affine: a pinch squeezes the interior affinely when the residual of the
+            best symmetric strain of each cross-section is at most this
+            fraction of the interior deflection's RMS
+            (:func:`~torchbundle.analysis.measures.affine_squeeze`; default
+            0.5: at most a quarter of its square norm is not a squeeze; an
+            exact squeeze gives 0, torsional and internal buckling of the
+            thesis scenes 0.88-0.99).
     """
 
     buckle: float = 0.005
@@ -84,6 +120,7 @@ class Thresholds:
     breakthrough_margin: float = 0.1
     breakthrough_fraction: float = 0.5
     handedness: float = 1e-4
+    affine: float = 0.5
 
     def __post_init__(self):
         for f in fields(self):
@@ -193,6 +230,7 @@ def classify_positions(lattice, x: torch.Tensor, thresholds: Thresholds | None =
         lit = M.breakthrough_lines(x, lat, 0.0)  # the thesis's word-for-word criterion
         rho_bar = M.mean_radius(x, lat)
         rho0 = M.reference_radius(lat)
+        squeeze_ratio, squeeze_strain, _ = M.affine_squeeze(x, lat)  # (S,), (S, n+1)
     interior = ~lat.boundary
     if not bool(interior.any()):
         interior = torch.ones_like(lat.boundary)
@@ -212,10 +250,15 @@ def classify_positions(lattice, x: torch.Tensor, thresholds: Thresholds | None =
         # the sheath turning at least as much as the interior: the bundle is being turned
         # (rotation load, thesis 6.2), not buckling torsionally inside a still sheath (8.2.1)
         turned = abs(tw_b) >= th.rotation and abs(tw_b) >= abs(tw_i)
+        # a pinch that squeezes the interior affinely and shortens no filament is not a buckle
+        squeezed = (float(pinch_max[s]) >= th.pinch and float(squeeze_strain[s][1:].mean()) < 0
+                    and float(squeeze_ratio[s]) <= th.affine and not bool((interior & (short[s] > th.shortening)).any()))
         if bt:
             label = "breakthrough"
         elif turned:
             label = "rotated"
+        elif nb and squeezed:
+            label = "pinched"
         elif nb and tang >= th.tangential:
             label = "torsional_buckling"
         elif nb:
@@ -240,6 +283,8 @@ def classify_positions(lattice, x: torch.Tensor, thresholds: Thresholds | None =
             "tangential_fraction": tang,
             "pinch_depth_mean": float(pinch_mean[s]),
             "pinch_depth_max": float(pinch_max[s]),
+            "affine_squeeze_residual": float(squeeze_ratio[s]),
+            "squeeze_strain_min": float(squeeze_strain[s].min()),
             "twist_mean": float(twist_mean[s]),
             "twist_max": float(twist_max[s]),
             "twist_boundary": tw_b,

@@ -325,6 +325,57 @@ def nonaffine_deflection(x: torch.Tensor, lattice: Lattice) -> torch.Tensor:
     return d - fit
 
 
+def affine_squeeze(x: torch.Tensor, lattice: Lattice, mask: torch.Tensor | None = None
+                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """How much of the deflection of the filaments ``mask`` (default: the interior, off the
+    boundary) is a pure in-plane strain of each cross-section, such as a pinch's squeeze.
+
+    Per node layer ``k``, the symmetric 2×2 map ``S_k`` (no rotation part) that best fits
+    ``d[f,k] ≈ S_k p0[f]`` over the filaments of ``mask`` (least squares) is found; a uniform
+    radial squeeze is ``S_k = -s_k I``, an unequal face pinch ``diag(-s_y, -s_z)``. A rigid
+    turn of the section, rings turning by different amounts or opposite ways (torsional
+    buckling), and filaments buckling on their own are not symmetric maps and stay in the
+    residual ``d - S_k p0``.
+
+    Returns:
+        ``(ratio, strain, residual)``: ``ratio`` (...) the residual's RMS over the deflection's
+        RMS (layers 1..n of the ``mask`` filaments; 0 where nothing moved), in [0, 1]: 0 for an
+        exact affine squeeze, 1 for a deflection with no affine-strain part; ``strain`` (..., n+1)
+        the mean normal strain ``tr(S_k)/2`` of each layer (< 0: squeezed); ``residual``
+        (..., F, n+1, 2), zero off ``mask``.
+    """
+    d = deflection(x, lattice)
+    p0, _, _ = frame(lattice)
+    if mask is None:
+        mask = ~lattice.boundary
+        if not bool(mask.any()):
+            mask = torch.ones_like(lattice.boundary)
+    w = mask.to(d.dtype)
+    y, z = p0[:, 0] * w, p0[:, 1] * w
+    # normal equations of d_y = a y + b z, d_z = b y + c z over the masked filaments
+    yy, yz, zz = (y * y).sum(), (y * z).sum(), (z * z).sum()
+    G = torch.stack([torch.stack([yy, yz, torch.zeros_like(yy)]),
+                     torch.stack([yz, yy + zz, yz]),
+                     torch.stack([torch.zeros_like(yy), yz, zz])])
+    dm = d * w[:, None, None]
+    rhs = torch.stack([torch.einsum("f,...fk->...k", y, dm[..., 0]),
+                       torch.einsum("f,...fk->...k", z, dm[..., 0]) + torch.einsum("f,...fk->...k", y, dm[..., 1]),
+                       torch.einsum("f,...fk->...k", z, dm[..., 1])], dim=-1)  # (..., n+1, 3)
+    if float(torch.linalg.det(G)) <= 1e-12 * float(G.trace()) ** 3:
+        abc = torch.zeros_like(rhs)  # fewer than 2 independent directions: no map is fitted
+    else:
+        abc = torch.linalg.solve(G, rhs.unsqueeze(-1)).squeeze(-1)
+    a, b, c = abc[..., 0], abc[..., 1], abc[..., 2]  # (..., n+1)
+    fit = torch.stack((a[..., None, :] * p0[:, None, 0] + b[..., None, :] * p0[:, None, 1],
+                       b[..., None, :] * p0[:, None, 0] + c[..., None, :] * p0[:, None, 1]), dim=-1)
+    res = (d - fit) * w[:, None, None]
+    num = (res[..., 1:, :] ** 2).sum((-1, -2, -3))
+    den = (dm[..., 1:, :] ** 2).sum((-1, -2, -3))
+    ratio = torch.where(den > 0, torch.sqrt(num / torch.where(den > 0, den, torch.ones_like(den))),
+                        torch.zeros_like(den))
+    return ratio.clamp(max=1.0), (a + c) / 2, res
+
+
 def spacing(lattice: Lattice) -> float:
     """The smallest reference distance between neighbouring filaments (pairs); 1 for a single filament."""
     if lattice.pairs.shape[0] == 0:
