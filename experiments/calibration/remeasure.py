@@ -187,7 +187,7 @@ def load_rows():
 def save_rows(rows):
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     tmp = RESULTS.with_suffix(".tmp")
-    tmp.write_text(json.dumps(rows, indent=1))
+    tmp.write_text("[\n" + ",\n".join(json.dumps(r) for r in rows) + "\n]\n")  # one row a line
     tmp.replace(RESULTS)
 
 
@@ -286,6 +286,54 @@ def table(args):
     print("\n".join(lines))
 
 
+def shows(g, groups, n, clamp, method, scene):
+    """Per seed: whether the row shows the thesis's behaviour."""
+    _, test = BEHAVIOUR[scene]
+    if test is None:  # 6.12 against 6.11, seed by seed
+        ref = {r["seed"]: r["end_spread"] for r in groups.get((n, clamp, method, "fig6_11_divergence"), [])}
+        return [r["seed"] in ref and r["end_spread"] < ref[r["seed"]] for r in g]
+    return [bool(test(r)) for r in g]
+
+
+SHORT = {"breakthrough": "B", "torsional_buckling": "T", "internal_buckling": "I", "pinched": "P", "rotated": "R",
+         "straight": "S"}
+
+
+def compare(args):
+    """One row a scene: the fraction of seeds showing the thesis's behaviour, the labels, the mean
+    end shortening and pinch depth, for each (n, clamp) measured; and any solve not certified."""
+    rows = [r for r in load_rows() if r["method"] == args.method]
+    groups = collections.defaultdict(list)
+    for r in rows:
+        groups[(r["n"], r["clamp"], r["method"], r["scene"])].append(r)
+    cols = sorted({(n, c) for (n, c, _, _) in groups}, key=lambda t: (t[1] != "joint", t[0]))
+    head = "| scene | thesis | " + " | ".join(f"{c} n={n}: shows, labels, shortening / pinch" for n, c in cols) + " |"
+    lines = [head, "| --- | --- | " + " | ".join("---" for _ in cols) + " |"]
+    bad = []
+    for scene in ORDER:
+        cells = []
+        for n, c in cols:
+            g = sorted(groups.get((n, c, args.method, scene), []), key=lambda r: r["seed"])
+            if not g:
+                cells.append("")
+                continue
+            ok = shows(g, groups, n, c, args.method, scene)
+            lab = collections.Counter(SHORT[r["label"]] + ("a" if r["label"] == "torsional_buckling" and r["alternating"]
+                                                           else "1" if r["label"] == "torsional_buckling" and r["one_sense"]
+                                                           else "") for r in g)
+            extra = (f", spread {np.mean([r['end_spread'] for r in g]):.2f}"
+                     if scene in ("fig6_11_divergence", "fig6_12_stiff_springs") else "")
+            cells.append(f"**{sum(ok)}/{len(ok)}** " + " ".join(f"{v}{k}" for k, v in lab.most_common())
+                         + f", {np.mean([r['end_shortening'] for r in g]):.4f} / {np.mean([r['pinch_depth'] for r in g]):.3f}"
+                         + extra)
+            bad += [f"{scene} n={n} {c} seed {r['seed']}: {r['status']}, stable {r['stable']}" for r in g
+                    if r["status"] != "converged" or r["stable"] is not True]
+        if any(cells):
+            lines.append(f"| {scene} | {BEHAVIOUR[scene][0]} | " + " | ".join(cells) + " |")
+    print("\n".join(lines))
+    print(f"\nnot certified minima: {bad or 'none'}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--ns", type=int, nargs="+", default=[12])
@@ -296,6 +344,7 @@ def main():
     ap.add_argument("--time-limit", type=float, default=None, help="per solve (auto) or per batch (batched), s")
     ap.add_argument("--reclassify", action="store_true")
     ap.add_argument("--table", action="store_true")
+    ap.add_argument("--compare", action="store_true", help="one markdown row a scene over every (n, clamp)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     if args.scenes == ["onset"]:
@@ -304,6 +353,8 @@ def main():
         reclassify(args)
     elif args.table:
         table(args)
+    elif args.compare:
+        compare(args)
     else:
         run(args)
 

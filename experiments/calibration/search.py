@@ -66,8 +66,10 @@ def solve_batch(lattice, scenes: list[dict], *, bc: str, max_iter: int, time_lim
 
     ``scenes``: dicts with keys b_int, b_ext, k, c1, c2, c3, nx, ny, nz, np,
     nrot, seed. ``bc``: "clamped_pinned" (thesis 5.5, both penalties) or
-    "clamped" (thesis 6.2, no pinned condition). Returns the Result and the
-    measures of each scene.
+    "clamped" (thesis 6.2, no pinned condition): the command line's names when
+    these sweeps ran, kept because the result files are named by them; the
+    options are now ``bc=clamped_clamped`` and ``bc=rotation`` (docs/cli.md).
+    Returns the Result and the measures of each scene.
     """
     col = lambda key, default=0.0: torch.tensor([float(s.get(key, default)) for s in scenes],  # noqa: E731
                                                 dtype=torch.float64)
