@@ -58,15 +58,21 @@ def scene_defaults() -> dict:
 def thesis_model(nx=0.4, np_=None, nrot=0.01, n=None, l=None, m=None, dtype=torch.float64, skip_zero=False,
                  every_term=True) -> tb.Model:
     """The axisymmetric bundle with every term on: bending, springs, non-overlap,
-    axial, radial pinch, rotation, clamped + pinned. Loads may be (S,) tensors."""
+    axial, radial pinch, rotation, clamped + pinned. Loads may be (S,) tensors.
+
+    The coefficients are the command line's calibrated per-node ones, so the
+    model is built as the command line builds it: ``scaling="thesis"`` and the
+    thesis's 4-of-8 cut (``cut="thesis"``). The library's defaults (per-length,
+    achiral, issue 13) would make this another scene: the achiral cut alone
+    costs 1.4x an evaluation of it."""
     p = scene_defaults()
     lat = tb.AxisymmetricLattice(l or p["l"], m or p["m"], n or p["n"], p["length"], radius=p["radius"])
-    terms = [tb.Bending(p["b_int"], p["b_ext"]), tb.Springs(p["k"]), tb.NonOverlap(p["c1"], p["c2"]),
+    terms = [tb.Bending(p["b_int"], p["b_ext"]), tb.Springs(p["k"]), tb.NonOverlap(p["c1"], p["c2"], cut="thesis"),
              tb.AxialLoad(nx), tb.RadialPinchLoad(p["np"] if np_ is None else np_)]
     if every_term:
         terms.append(tb.RotationLoad(nrot))
     return tb.Model(lat, terms, boundary=[tb.Clamped(p["c3"]), tb.Pinned(p["c3"])], dtype=dtype,
-                    skip_zero=skip_zero)
+                    skip_zero=skip_zero, scaling="thesis")
 
 
 def best_time(fn, *, number=20, repeat=7, warmup=3) -> float:
