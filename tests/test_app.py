@@ -73,7 +73,7 @@ BAD = [
     (["dtype=float32", "loads.nx=1e39"], "loads.nx: term AxialLoad (name 'axial'): coefficient force (N_x) = 1e+39 "
                                          "overflows the model's dtype torch.float32"),
     (["dtype=float32", "material.k=1e40"], "material.k: term Springs"),
-    (["dtype=float32", "bc=pinned", "bc.twist=-1e39"], "bc.twist: term Pinned"),
+    (["dtype=float32", "bc=pinned_pinned", "bc.twist=-1e39"], "bc.twist: term Pinned"),
 ])
 def test_a_coefficient_that_overflows_float32_names_its_key(overrides, message, monkeypatch, tmp_path, capsys):
     """It was a ValueError naming only the term and its Python argument

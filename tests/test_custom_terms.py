@@ -235,10 +235,12 @@ def test_conf_terms_catalogue_instantiates(path):
     # defaults): resolve it against the packaged config.yaml's values.
     conf = path.parent.parent
     top = OmegaConf.load(conf / "config.yaml")
-    node = OmegaConf.merge({"material": {"k_diag": None, "signed": True, **top.material}, "loads": {**top.loads, "ny": 0.1}, "bc": {"twist": 0.0},
+    node = OmegaConf.merge({"material": {"k_diag": None, "signed": True, **top.material}, "loads": {**top.loads, "ny": 0.1}, "bc": {"twist": 0.0, "clamp": "penalty"},
                             "t": OmegaConf.load(path)})
     term = instantiate(node.t)
-    assert isinstance(term, tb.EnergyTerm) and term.name == path.stem
+    # clamp.yaml is the bc options' clamp node: bc.clamp=penalty makes the thesis's Clamped
+    expected = {"clamp": "clamped"}.get(path.stem, path.stem)
+    assert isinstance(term, tb.EnergyTerm) and term.name == expected
     lat = tb.CartesianLattice(3, 3, 3, 1.0) if term.name == "pinch" else tb.AxisymmetricLattice(2, 5, 3, 1.0)
     extra = [tb.Bending()] if term.name == "clamped_joint" else []
     model = tb.Model(lat, extra + [term])

@@ -34,12 +34,20 @@ def make_cfg(*overrides):
         return compose(config_name="config", overrides=list(overrides))
 
 
+def _default_sigint():
+    """In the child, before exec: SIGINT back to its default. A suite started
+    in the background (``pytest ... &`` from a script) inherits SIGINT ignored,
+    and so would every child: Python then installs no KeyboardInterrupt
+    handler and these tests' Ctrl-C would do nothing."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class Child:
     """A subprocess whose merged stdout/stderr is collected by a thread."""
 
     def __init__(self, args):
         self.p = subprocess.Popen([sys.executable, *args], cwd=ROOT, env=ENV, stdout=subprocess.PIPE,
-                                  stderr=subprocess.STDOUT, text=True)
+                                  stderr=subprocess.STDOUT, text=True, preexec_fn=_default_sigint)
         self.lines: list[str] = []
         self.thread = threading.Thread(target=lambda: self.lines.extend(self.p.stdout), daemon=True)
         self.thread.start()
