@@ -20,7 +20,7 @@ from ..model import Model
 from .batched import batched_lbfgs
 from .certify import certify as _certify
 from .certify import escape as _escape
-from .hessian import HessianAssembler
+from .hessian import products_per_assembly
 from .lbfgs import _torch_lbfgs
 from .newton import newton
 from .result import NonFiniteError, Result, _scene, _stack, _unbatch
@@ -214,8 +214,7 @@ def auto_plan(model: Model, gtol: float) -> list[tuple[str, float]]:
       short). :func:`_auto_model` decides whether that L-BFGS runs compiled.
     """
     one = model if model.batch_size() is None else model.select(0)
-    asm = HessianAssembler(one)
-    work = asm.num_products * asm.N
+    work = products_per_assembly(one) * 2 * one.lattice.num_filaments * one.lattice.n
     if work <= NEWTON_WORK_COMPILED or (work <= NEWTON_WORK and not _compiled_at_hand(one)):
         return [("newton", gtol)]
     return [("lbfgs", max(gtol, SWITCH_GTOL)), ("newton", gtol)]

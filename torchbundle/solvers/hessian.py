@@ -67,6 +67,14 @@ def distance2_colouring(adj: list[set[int]]) -> np.ndarray:
     return colour
 
 
+def products_per_assembly(model: Model) -> int:
+    """The Hessian-vector products one :class:`HessianAssembler` assembly of
+    ``model`` takes (colours x 2n), without building its probes and index
+    arrays (what ``auto`` needs to choose a method)."""
+    lat = model.lattice
+    return (int(distance2_colouring(filament_graph(lat)).max()) + 1) * 2 * lat.n if lat.num_filaments else 0
+
+
 class HessianAssembler:
     """The exact Hessian of one scene of ``model`` at any state, as a SciPy
     CSR matrix, from ``colours x 2n`` batched Hessian-vector products.
