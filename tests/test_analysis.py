@@ -241,7 +241,7 @@ def test_cli_summary_carries_label_and_measures(tmp_path):
             "lattice.l=2", "lattice.m=4", "lattice.n=6", "lattice.length=4", "loads.nx=0.0", "loads.np=0.3",
             "solver.gtol=1e-5", "solver.time_limit=null", "render=off", f"outdir={tmp_path}",
             # a fixed material, so the test does not follow the calibrated defaults
-            "material.b_int=1.0", "material.b_ext=10.0", "material.k=0.01", "material.c1=1e-3", "material.c2=1.0",
+            "material=thesis_per_node", "material.b_int=1.0", "material.b_ext=10.0", "material.k=0.01", "material.c1=1e-3", "material.c2=1.0",
             "material.c3=1000.0", "bc=clamped_clamped"])
     s = cli.run(cfg)
     on_disk = json.loads((tmp_path / "summary.json").read_text())
@@ -373,7 +373,7 @@ def test_rings_turning_inside_a_pinch_stay_torsional():
 
 
 def test_solved_radial_pinch_is_pinched_not_internal_buckling():
-    """A real solve (the command line's calibrated material, a 3x8 bundle, N_p = 0.3, no axial
+    """A real solve (the 2026 per-node calibration, material=thesis_per_node, a 3x8 bundle, N_p = 0.3, no axial
     load): the sheath moves in 7.7% and the interior follows affinely (residual 0.05 of its
     deflection), more than the whole-section linear fit can follow (non-affine 0.011 > 0.005 L):
     the old rules called it internal buckling."""
@@ -382,7 +382,8 @@ def test_solved_radial_pinch_is_pinched_not_internal_buckling():
     from torchbundle.app import cli
 
     with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
-        cfg = compose(config_name="config", overrides=["lattice.l=3", "lattice.m=8", "lattice.n=8", "loads.nx=0",
+        cfg = compose(config_name="config", overrides=["material=thesis_per_node", "lattice.length=1.4",
+                                                       "lattice.l=3", "lattice.m=8", "lattice.n=8", "loads.nx=0",
                                                        "loads.np=0.3", "render=off"])
     m = cli.build_model(cfg)
     r = tb.minimize(m, m.initial_state(0), method="auto", gtol=1e-6)

@@ -72,7 +72,7 @@ def test_every_group_option_composes_and_builds(lattice, bc, points_csv):
         model = cli.build_model(cfg)
         names = [t.name for t in model.terms]
         clamped = bc in ("clamped_clamped", "clamped_pinned", "clamped_free", "rotation")
-        assert ("clamped" in names) is clamped and "clamped_joint" not in names  # bc.clamp=penalty, the default
+        assert ("clamped_joint" in names) is clamped and "clamped" not in names  # bc.clamp=joint, the default
         assert ("pinned" in names) is (bc in ("clamped_clamped", "clamped_pinned", "pinned_pinned"))
         assert model.lattice.kind == {"hexagonal": "triangulated"}.get(lattice, lattice)
 
@@ -106,10 +106,16 @@ def test_defaults_and_schema():
         for k, v in OmegaConf.load(CONF / group / f"{option}.yaml").items():
             if k != "defaults":
                 assert cfg[group][k] == v, (group, k)
-    for k, v in top.material.items():
-        assert cfg.material[k] == v and (isinstance(cfg.material[k], float) or k in ("scaling", "cut")), k
-    for k, v in top.loads.items():
-        assert cfg.loads[k] == v, k
+    for k, v in OmegaConf.load(CONF / "material" / "per_length.yaml").items():
+        assert cfg.material[k] == v and (isinstance(cfg.material[k], float) or k in ("scaling", "cut", "thesis_n")), k
+    assert str(cfg.material.scaling.value) == "per_length" and str(cfg.material.cut.value) == "achiral"
+    assert str(cfg.bc.clamp.value) == "joint"
+    for k, v in OmegaConf.to_container(top.loads, resolve=False).items():
+        if k != "np":
+            assert cfg.loads[k] == v, k
+    # the thesis's per-node N_p = 0.1, read at material.thesis_n nodes: 0.1 * 12 / L per unit length
+    assert cfg.loads.np == pytest.approx(0.1 * cfg.material.thesis_n / cfg.lattice.length, rel=1e-15)
+    assert make_cfg("material.scaling=thesis").loads.np == 0.1
     assert set(cfg.loads) == {"nx", "ny", "nz", "np", "nrot"}
     assert {"b_int", "b_ext", "k", "c1", "c2", "c3"} <= set(cfg.material)
     assert set(cfg.lattice) == {"_target_", "l", "m", "n", "length", "radius"}
@@ -203,7 +209,7 @@ def test_bc_option_has_its_euler_load_through_the_config(bc):
     B, L, n = 0.7, 1.3, 12
     exact = BC_EULER[bc] * B / L ** 2
     cfg = make_cfg("lattice=cartesian", "lattice.l=1", "lattice.m=1", f"lattice.n={n}", f"lattice.length={L}",
-                   f"material.b_int={B}", f"material.b_ext={B}", "material.k=0", "material.c1=0",
+                   f"material.b_int={B}", f"material.b_ext={B}", "material.k=0", "material.k_diag=0", "material.c1=0",
                    "material.c3=1e8", "loads.np=0", f"bc={bc}", "bc.clamp=joint")
     build = lambda P: cli.build_model(cfg, nx=P)  # noqa: E731
     assert [t.name for t in build(1.0).terms if t.name not in ("clamped_joint", "pinned")] == ["bending", "axial"]
@@ -221,7 +227,7 @@ def test_thesis_scene_energy_is_the_thesis_clamp(scene):
     """The renamed bc options build what the thesis scenes had: the 4.3 column is the penalty
     clamp on both end edges and the pinned far end (now bc=clamped_clamped), the 6.2 rotation
     scenes the clamp alone (bc=rotation); the energy at a random state is the same to the last bit."""
-    cfg = make_cfg(f"experiment={scene}")
+    cfg = make_cfg(f"experiment={scene}", "bc.clamp=penalty", "material.scaling=thesis")
     m = cli.build_model(cfg)
     c3 = float(cfg.material.c3)
     bc = str(cfg.bc.kind)
@@ -297,7 +303,7 @@ def cfg_value(key):
 
 def test_build_model_assembles_only_nonzero_terms():
     names = lambda m: [t.name for t in m.terms]  # noqa: E731
-    m = cli.build_model(make_cfg("loads.nx=0.3", "loads.np=0.1", "loads.nrot=0.0"))
+    m = cli.build_model(make_cfg("loads.nx=0.3", "loads.np=0.1", "loads.nrot=0.0", "bc.clamp=penalty"))
     assert names(m) == ["bending", "springs", "non_overlap", "axial", "radial_pinch", "clamped", "pinned"]
     assert float(m.term("axial").force) == 0.3 and float(m.term("radial_pinch").force) == 0.1
     assert float(m.term("bending").b_ext) == cfg_value("material.b_ext")
@@ -307,14 +313,14 @@ def test_build_model_assembles_only_nonzero_terms():
     assert names(m) == ["bending", "springs", "pinch", "rotation", "pinned"]
     assert float(m.term("pinch").force_y) == 0.0 and float(m.term("pinch").force_z) == 0.02
     assert float(m.term("pinned").twist) == 0.1
-    m = cli.build_model(make_cfg("bc=rotation", "bc.clamp=joint", "loads.np=0"))
+    m = cli.build_model(make_cfg("bc=rotation", "loads.np=0"))
     assert names(m) == ["bending", "springs", "non_overlap", "axial", "clamped_joint"]
     m = cli.build_model(make_cfg("dtype=float32"))
     assert m.dtype == torch.float32
 
 
 def test_build_model_overrides_make_a_batch():
-    cfg = make_cfg(*TINY)
+    cfg = make_cfg(*TINY, "bc.clamp=penalty")
     m = cli.build_model(cfg, nx=torch.tensor([0.0, 0.01, 0.02]), np=0.005, c3=50.0)
     assert m.batch_size() == 3 and float(m.term("radial_pinch").force) == 0.005
     assert float(m.term("clamped").c3) == 50.0
@@ -403,12 +409,12 @@ def test_job_dispatch(tmp_path):
 # -- end to end -----------------------------------------------------------------
 def test_run_end_to_end_in_process(tmp_path, caplog):
     cfg = make_cfg(*TINY, "render=on", "render.size=[600,300]",
-                   "solver.log_every=5", f"outdir={tmp_path}")
+                   "solver.log_every=2", f"outdir={tmp_path}")
     with caplog.at_level(logging.INFO, logger="torchbundle"):
         s = cli.run(cfg)
     for f in ("result.npz", "summary.json", "bundle.vtm", "bundle.png"):
         assert (tmp_path / f).is_file(), f
-    assert s["converged"] is True and s["grad_rms"] <= 1e-4 and s["iterations"] > 5
+    assert s["converged"] is True and s["grad_rms"] <= 1e-4 and s["iterations"] >= 3
     assert s["loads"]["nx"] == 0.01 and s["lattice"]["l"] == 2 and s["num_filaments"] == 8
     assert s["files"] == {"result": "result.npz", "vtm": "bundle.vtm", "png": "bundle.png"}
     res = tb.load_result(tmp_path / "result.npz")

@@ -116,7 +116,7 @@ def test_breakthrough_and_phase_jobs_tiny(tmp_path):
     from torchbundle.app import cli
 
     small = ["lattice.l=2", "lattice.m=5", "lattice.length=4", "params.n=6", "params.max_iter=300",
-             "params.time_limit=null", "material.b_int=1.0", "material.b_ext=10.0", "material.k=0.01",
+             "params.time_limit=null", "material=thesis_per_node", "material.b_int=1.0", "material.b_ext=10.0", "material.k=0.01",
              "material.c1=1e-3", "material.c2=1.0", "material.c3=1000.0", "bc=clamped_clamped"]
     cfg = _cfg("experiment=analysis/breakthrough_np02", f"outdir={tmp_path / 'b'}", *small,
                "params.loads=[0.05,0.3]", "params.seeds=[0,1]", "params.animate=true")

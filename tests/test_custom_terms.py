@@ -235,7 +235,9 @@ def test_conf_terms_catalogue_instantiates(path):
     # defaults): resolve it against the packaged config.yaml's values.
     conf = path.parent.parent
     top = OmegaConf.load(conf / "config.yaml")
-    node = OmegaConf.merge({"material": {"k_diag": None, "signed": True, **top.material}, "loads": {**top.loads, "ny": 0.1}, "bc": {"twist": 0.0, "clamp": "penalty"},
+    material = OmegaConf.load(conf / "material" / "per_length.yaml")
+    node = OmegaConf.merge({"material": {"signed": True, **material}, "loads": {**OmegaConf.to_container(top.loads, resolve=False), "ny": 0.1},
+                            "bc": {"twist": 0.0, "clamp": "penalty"}, "lattice": {"length": 1.0},
                             "t": OmegaConf.load(path)})
     term = instantiate(node.t)
     # clamp.yaml is the bc options' clamp node: bc.clamp=penalty makes the thesis's Clamped

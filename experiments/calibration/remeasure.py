@@ -46,6 +46,7 @@ from torchbundle.energy.springs import thesis_equivalent
 HERE = pathlib.Path(__file__).resolve().parent
 RESULTS = HERE / "results" / "remeasure.json"
 STATES = HERE / "results" / "remeasure"
+DIRECT = False  # --direct: the command line's defaults as they are
 N0 = 12  # the calibration's n
 THESIS = cli.CONF_DIR / "experiment" / "thesis"
 SCENES = sorted(p.stem for p in THESIS.glob("*.yaml"))
@@ -88,9 +89,45 @@ def make_cfg(overrides):
         return compose(config_name="config", overrides=list(overrides))
 
 
+# The per-node calibration this script converts (the command line's defaults until the
+# recalibration of docs/calibration.md): material, bundle lengths and the two scenes' own K.
+PER_NODE_2026 = dict(k=0.07, c1=1e-3, c2=4.0, length={"axisymmetric": 1.4, "cartesian": 2.5},
+                     scene_length={"fig6_4_internal": 3.2}, scene_k={"fig6_11_divergence": 1e-4,
+                                                                      "fig6_12_stiff_springs": 1e-3})
+
+
+def per_node_overrides(scene: str, kind: str) -> list[str]:
+    """The overrides that rebuild the 2026 per-node calibration of ``scene``: the thesis's scaling
+    and cut (so the scenes' ``${tb_per_node:v}`` loads stay ``v`` per node), its material, lengths."""
+    c = PER_NODE_2026
+    L = c["scene_length"].get(scene, c["length"][kind])
+    return ["material.scaling=thesis", "material.cut=thesis", f"material.k={c['scene_k'].get(scene, c['k'])}",
+            "material.k_diag=null", f"material.c1={c['c1']}", f"material.c2={c['c2']}", f"lattice.length={L}"]
+
+
+def direct_overrides(scene: str, n: int, clamp: str) -> tuple[list[str], dict]:
+    """The scene as the command line's defaults build it (``--direct``), only ``n`` and the clamp set."""
+    thesis, extra = ONSET.get(scene, (scene, []))
+    extra = [e if not e.startswith("loads.np=") else "loads.np=${tb_per_node:" + e.split("=")[1] + "}"
+             for e in extra]
+    ov = [f"experiment=thesis/{thesis}", *extra, f"lattice.n={n}", f"bc.clamp={clamp}", "render=off"]
+    cfg = make_cfg(ov)
+    lat, mat, loads = cfg.lattice, cfg.material, cfg.loads
+    kind = "cartesian" if "Cartesian" in str(lat._target_) else "axisymmetric"
+    coef = dict(k=float(mat.k), k_diag=None if mat.k_diag is None else float(mat.k_diag), c1=float(mat.c1),
+                c2=float(mat.c2), np=float(loads.np), ny=float(loads.ny), nz=float(loads.nz),
+                nrot=float(loads.nrot), nx=float(loads.nx), L=float(lat.length), kind=kind)
+    return ov, coef
+
+
 def per_length_overrides(scene: str, n: int, clamp: str) -> tuple[list[str], dict]:
     """The overrides that turn the thesis scene into its per-length, achiral twin at ``n``."""
+    if DIRECT:
+        return direct_overrides(scene, n, clamp)
     thesis, extra = ONSET.get(scene, (scene, []))
+    kind = "cartesian" if "cartesian" in str(make_cfg([f"experiment=thesis/{thesis}"]).lattice._target_).lower() \
+        else "axisymmetric"
+    extra = [*extra, *per_node_overrides(thesis, kind)]
     base = make_cfg([f"experiment=thesis/{thesis}", *extra])
     lat, mat, loads = base.lattice, base.material, base.loads
     L = float(lat.length)
@@ -103,7 +140,8 @@ def per_length_overrides(scene: str, n: int, clamp: str) -> tuple[list[str], dic
     coef = dict(k=k, k_diag=kd, c1=float(mat.c1) * f, np=float(loads.np) * f, ny=float(loads.ny) * f,
                 nz=float(loads.nz) * f, nrot=float(loads.nrot) * f, nx=float(loads.nx), L=L, d0=d0,
                 K_node=K, kind=kind)
-    ov = [f"experiment=thesis/{thesis}", f"lattice.n={n}", "material.scaling=per_length", "material.cut=achiral",
+    ov = [f"experiment=thesis/{thesis}", f"lattice.length={L}", f"lattice.n={n}", "material.scaling=per_length",
+          "material.cut=achiral",
           f"material.k={k!r}", f"material.k_diag={kd!r}", f"material.c1={coef['c1']!r}",
           f"loads.np={coef['np']!r}", f"loads.ny={coef['ny']!r}", f"loads.nz={coef['nz']!r}",
           f"loads.nrot={coef['nrot']!r}", f"loads.nx={coef['nx']!r}", f"bc.clamp={clamp}", "render=off"]
@@ -345,8 +383,14 @@ def main():
     ap.add_argument("--reclassify", action="store_true")
     ap.add_argument("--table", action="store_true")
     ap.add_argument("--compare", action="store_true", help="one markdown row a scene over every (n, clamp)")
+    ap.add_argument("--direct", action="store_true",
+                    help="the command line's own (recalibrated, per-length) defaults, no conversion; rows in "
+                         "results/remeasure_defaults.json")
     args = ap.parse_args()
     torch.set_num_threads(1)
+    global DIRECT, RESULTS, STATES
+    if args.direct:
+        DIRECT, RESULTS, STATES = True, HERE / "results" / "remeasure_defaults.json", HERE / "results" / "remeasure_defaults"
     if args.scenes == ["onset"]:
         args.scenes = list(ONSET)
     if args.reclassify:

@@ -314,7 +314,7 @@ def build_model(cfg, **overrides) -> Model:
     if _nonzero(twist) and not pinned:
         raise ConfigError("bc.twist", "turns the pinned end: it needs a pinned end (bc=clamped_clamped, "
                                       "clamped_pinned or pinned_pinned)")
-    scaling = str(_config.plain(cfg.material.get("scaling", "thesis"))) if cfg.get("material") else "thesis"
+    scaling = str(_config.plain(cfg.material.get("scaling", "per_length"))) if cfg.get("material") else "per_length"
     return Model(lattice, terms, boundary=boundary, skip_zero=True, dtype=dtype, scaling=scaling)
 
 

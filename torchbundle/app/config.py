@@ -170,12 +170,16 @@ class MaterialConfig:
     k_diag: Optional[float] = None
     signed: bool = True
     # The form of the coefficients (docs/model.md, "Per-length coefficients")
-    # and the non-overlap cut ("Achiral non-overlap cut"). The command line's
-    # defaults are the thesis's per-node form and chiral cut, in which the
-    # calibrated defaults above were found; the library's defaults are
-    # per_length and achiral. A recalibration in those is open work.
-    scaling: Scaling = Scaling.thesis
-    cut: Cut = Cut.thesis
+    # and the non-overlap cut ("Achiral non-overlap cut"): per_length and
+    # achiral, in which the defaults were calibrated (docs/calibration.md);
+    # thesis/thesis is the thesis's per-node form and chiral cut.
+    scaling: Scaling = Scaling.per_length
+    cut: Cut = Cut.achiral
+    # The resolution at which a per-node value written ${tb_per_node:v} (the
+    # thesis's loads in conf/experiment/thesis/) is read: with
+    # scaling=per_length it is v * thesis_n / lattice.length, the same total
+    # force on a filament as v on each of thesis_n nodes; with scaling=thesis, v.
+    thesis_n: int = 12
 
 
 @dataclass
@@ -192,14 +196,15 @@ class BCConfig:
     clamped, far end free to move sideways and turn: the rotation scenes,
     thesis 6.2; π²B/L²).
 
-    ``clamp``: how a clamped end is modelled: ``penalty`` (the thesis's
-    ``Clamped(c3)``: the end edge held along +x, Euler loads O(1/n)) or
-    ``joint`` (``ClampedJoint``: a fixed tangent beyond the end, O(1/n²)).
+    ``clamp``: how a clamped end is modelled: ``joint`` (the default,
+    ``ClampedJoint``: a fixed tangent beyond the end, Euler loads O(1/n²)) or
+    ``penalty`` (the thesis's ``Clamped(c3)``: the end edge held along +x,
+    O(1/n), its clamped length ``L - r`` depends on n).
     ``twist``: the pinned end cross-section's prescribed rotation angle
     about +x (radians)."""
 
     kind: str = MISSING
-    clamp: Clamp = Clamp.penalty
+    clamp: Clamp = Clamp.joint
     twist: float = 0.0
     conditions: Dict[str, Any] = dataclasses.field(default_factory=dict)
 
@@ -300,13 +305,38 @@ def scene_dirname(overrides: str, limit: int = 120) -> str:
     return name
 
 
+def per_node(value, *, _root_) -> float:
+    """``${tb_per_node:v}``: a distributed load ``v`` given per node, as the
+    thesis gives its loads, read at ``material.thesis_n`` nodes: with
+    ``material.scaling=per_length`` it becomes ``v * thesis_n / lattice.length``
+    per unit length (the same total force on a filament), with ``thesis``
+    it stays ``v`` per node (docs/model.md, "Per-length coefficients")."""
+    from omegaconf import OmegaConf
+
+    v = float(value)
+    mat = _root_.get("material")
+    scaling = str(OmegaConf.select(_root_, "material.scaling", default="per_length"))
+    if scaling.endswith("thesis"):
+        return v
+    n0 = int(mat.get("thesis_n", 12)) if mat is not None else 12
+    length = OmegaConf.select(_root_, "lattice.length")
+    if length is None:
+        raise ValueError("tb_per_node: a per-node value needs lattice.length to convert it")
+    length = float(length)
+    if not length > 0:
+        raise ValueError(f"tb_per_node: lattice.length must be > 0, got {length}")
+    return v * n0 / length
+
+
 def register() -> ConfigStore:
     """Store :class:`Config` as ``torchbundle_schema`` and the ``tb_dirname``
-    resolver (idempotent)."""
+    and ``tb_per_node`` resolvers (idempotent)."""
     from omegaconf import OmegaConf
 
     if not OmegaConf.has_resolver("tb_dirname"):
         OmegaConf.register_new_resolver("tb_dirname", scene_dirname)
+    if not OmegaConf.has_resolver("tb_per_node"):
+        OmegaConf.register_new_resolver("tb_per_node", per_node)
     cs = ConfigStore.instance()
     cs.store(name=SCHEMA_NAME, node=Config)
     for kind, node in LATTICE_SCHEMAS.items():

@@ -10,6 +10,9 @@ defaults:
   - torchbundle_schema
   - lattice: axisymmetric
   - bc: clamped_clamped
+  # the material: per_length (the recalibrated defaults) or thesis_per_node (the
+  # 2026 per-node calibration in the thesis's form; docs/calibration.md)
+  - material: per_length
   - solver: auto
   - render: "on"
   # The scene's built-in energy terms, instantiated from the catalogue; a term whose
@@ -28,26 +31,13 @@ name: default
 seed: 0
 dtype: float64
 
-# Stiffnesses and penalties (docs/model.md §3-4, §6).
-material:
-  b_int: 0.01
-  b_ext: 0.1
-  k: 0.07
-  c1: 1.0e-3
-  c2: 4.0
-  c3: 100.0
-  # thesis: per-node sums and the thesis's chiral cut, the form these values
-  # were calibrated in; per_length/achiral make n a resolution only
-  # (docs/model.md). The library's own defaults are per_length and achiral.
-  scaling: thesis
-  cut: thesis
-
-# Loads of the default scene (docs/model.md §3): a compressed, radially pinched bundle.
+# Loads of the default scene (docs/model.md §3): a compressed, radially pinched bundle,
+# the thesis's N_x = 0.4 and N_p = 0.1 (per node, read at material.thesis_n).
 loads:
   nx: 0.4
   ny: 0.0
   nz: 0.0
-  np: 0.1
+  np: ${tb_per_node:0.1}
   nrot: 0.0
 
 hydra:

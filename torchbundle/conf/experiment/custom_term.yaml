@@ -9,10 +9,14 @@
 defaults:
   # conf/term_catalogue/containment.yaml, placed under params so that terms can list it.
   - /term_catalogue@params.term_library.containment: containment
+  # measured and documented with the 2026 per-node calibration (docs/calibration.md)
+  - override /material: thesis_per_node
   - override /lattice: axisymmetric
   - override /bc: clamped_clamped
 
 name: custom_term
+lattice:
+  length: 1.4  # the per-node calibration's length
 loads:
   nx: 0.6
   np: 0.0

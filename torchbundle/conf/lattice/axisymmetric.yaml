@@ -8,5 +8,5 @@ _target_: torchbundle.AxisymmetricLattice
 l: 5
 m: 15
 n: 12
-length: 1.4
+length: 1.15
 radius: 1.0

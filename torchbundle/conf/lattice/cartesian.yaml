@@ -8,6 +8,6 @@ _target_: torchbundle.CartesianLattice
 l: 5
 m: 5
 n: 12
-length: 2.5
+length: 1.9
 width: 1.0
 height: 1.0

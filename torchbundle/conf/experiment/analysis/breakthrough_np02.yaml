@@ -8,10 +8,14 @@
 # params.n, when set, overrides lattice.n (null: the lattice's own n).
 #   python -m torchbundle experiment=analysis/breakthrough_np02
 defaults:
+  # measured and documented with the 2026 per-node calibration (docs/calibration.md)
+  - override /material: thesis_per_node
   - override /lattice: axisymmetric
   - override /render: "off"
 
 name: breakthrough_np02
+lattice:
+  length: 1.4  # the per-node calibration's length
 job: torchbundle.app.jobs.breakthrough_np02
 loads:
   nx: 0.6

@@ -4,10 +4,14 @@
 # per-scene load coefficients, classified by tb.analysis.classify.
 #   python -m torchbundle experiment=analysis/phase_diagram_asm
 defaults:
+  # measured and documented with the 2026 per-node calibration (docs/calibration.md)
+  - override /material: thesis_per_node
   - override /lattice: axisymmetric
   - override /render: "off"
 
 name: phase_diagram_asm
+lattice:
+  length: 1.4  # the per-node calibration's length
 job: torchbundle.app.jobs.phase_diagram_asm
 params:
   n: null

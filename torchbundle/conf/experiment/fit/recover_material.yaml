@@ -8,10 +8,14 @@
 # history) and recover_material.png. The study is torchbundle.fit.recover_material.
 #   python -m torchbundle experiment=fit/recover_material
 defaults:
+  # measured and documented with the 2026 per-node calibration (docs/calibration.md)
+  - override /material: thesis_per_node
   - override /lattice: axisymmetric
   - override /render: "off"
 
 name: recover_material
+lattice:
+  length: 1.4  # the per-node calibration's length
 job: torchbundle.app.jobs.recover_material
 params:
   l: 2

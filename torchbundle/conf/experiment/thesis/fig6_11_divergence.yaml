@@ -7,8 +7,11 @@ defaults:
 
 name: fig6_11_divergence
 material:
-  k: 1.0e-4
+  # the thesis's K = 1e-4 (per node) at the 5x5 spacing 0.25 and r = L/12, per unit
+  # length: tb.energy.springs.thesis_equivalent(1e-4, 1e-4, 0.25, 1.9 / 12)
+  k: 0.001275
+  k_diag: 0.000258
 loads:
   nx: 0.0
   np: 0.0
-  nrot: 0.025
+  nrot: ${tb_per_node:0.025}

@@ -7,6 +7,6 @@ defaults:
 name: fig6_1_pinched
 loads:
   nx: 0.0
-  ny: 0.0625
-  nz: 0.0625
+  ny: ${tb_per_node:0.0625}
+  nz: ${tb_per_node:0.0625}
   np: 0.0

@@ -12,6 +12,6 @@ lattice:
   length: 3.2
 loads:
   nx: 0.1875
-  ny: 0.00625
-  nz: 0.00625
+  ny: ${tb_per_node:0.00625}
+  nz: ${tb_per_node:0.00625}
   np: 0.0

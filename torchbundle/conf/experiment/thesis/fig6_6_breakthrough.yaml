@@ -7,6 +7,6 @@ defaults:
 name: fig6_6_breakthrough
 loads:
   nx: 0.5625
-  ny: 0.00625
-  nz: 0.00625
+  ny: ${tb_per_node:0.00625}
+  nz: ${tb_per_node:0.00625}
   np: 0.0

@@ -9,4 +9,4 @@ name: fig6_7_rotation
 loads:
   nx: 0.0
   np: 0.0
-  nrot: 0.00625
+  nrot: ${tb_per_node:0.00625}

@@ -9,4 +9,4 @@ name: fig6_8_rotation
 loads:
   nx: 0.0
   np: 0.0
-  nrot: 0.0125
+  nrot: ${tb_per_node:0.0125}

@@ -9,4 +9,4 @@ name: fig6_9_rotation
 loads:
   nx: 0.0
   np: 0.0
-  nrot: 0.01875
+  nrot: ${tb_per_node:0.01875}

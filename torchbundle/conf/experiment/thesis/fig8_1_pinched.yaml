@@ -7,4 +7,4 @@ defaults:
 name: fig8_1_pinched
 loads:
   nx: 0.1
-  np: 0.2
+  np: ${tb_per_node:0.2}

@@ -10,4 +10,4 @@ lattice:
   m: 15
 loads:
   nx: 0.5
-  np: 0.1
+  np: ${tb_per_node:0.1}

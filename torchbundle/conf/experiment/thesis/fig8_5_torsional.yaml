@@ -10,4 +10,4 @@ lattice:
   m: 15
 loads:
   nx: 0.6
-  np: 0.1
+  np: ${tb_per_node:0.1}

@@ -7,6 +7,6 @@ defaults:
 name: fig8_7_breakthrough
 loads:
   nx: 0.7
-  np: 0.1
+  np: ${tb_per_node:0.1}
 # The slowest scenario (3,721 iterations, 42 s on a shared 2-core machine with
 # lbfgs). No wall-clock limit: the label must not depend on the machine's speed.

@@ -7,6 +7,8 @@
 # by autograd. Outputs: twist_sweep.npz, torque.png, renders at render_at.
 #   python -m torchbundle experiment=twist/asm_twist_sweep
 defaults:
+  # measured and documented with the 2026 per-node calibration (docs/calibration.md)
+  - override /material: thesis_per_node
   - override /lattice: axisymmetric
   - override /bc: clamped_clamped
   - override /solver: scipy
@@ -14,6 +16,7 @@ defaults:
 name: asm_twist_sweep
 job: torchbundle.app.jobs.twist_sweep
 lattice:
+  length: 1.4
   l: 5
   m: 15
 loads:
