@@ -298,6 +298,8 @@ def test_triangulated_points_file_with_stiff_column(tmp_path):
 
 # -- the model map ---------------------------------------------------------------
 def cfg_value(key):
+    if key.startswith("material."):  # the material group's default option
+        return OmegaConf.select(OmegaConf.load(CONF / "material" / "per_length.yaml"), key.split(".", 1)[1])
     return OmegaConf.select(OmegaConf.load(CONF / "config.yaml"), key)
 
 

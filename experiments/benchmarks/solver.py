@@ -42,9 +42,21 @@ def thesis_scenes():
     _config.register()
     names = sorted(p.stem for p in (cli.CONF_DIR / "experiment" / "thesis").glob("*.yaml"))
     out = []
+    # the scenes as measured in section 7: the 2026 per-node calibration (material=thesis_per_node,
+    # its lengths and 6.11/6.12's per-node K), not the recalibrated per-length defaults
+    import importlib.util
+    import pathlib
+
+    spec = importlib.util.spec_from_file_location(
+        "remeasure", pathlib.Path(__file__).resolve().parents[1] / "calibration" / "remeasure.py")
+    rm = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rm)
     with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
         for name in names:
-            cfg = compose(config_name="config", overrides=[f"experiment=thesis/{name}"])
+            kind = str(compose(config_name="config", overrides=[f"experiment=thesis/{name}"]).lattice._target_)
+            kind = "cartesian" if "Cartesian" in kind else "axisymmetric"
+            cfg = compose(config_name="config", overrides=[f"experiment=thesis/{name}", "material=thesis_per_node",
+                                                           *rm.per_node_overrides(name, kind)])
             out.append((name, cfg, cli.build_model(cfg)))
     return out
 
@@ -196,7 +208,9 @@ def grid() -> list:
     from torchbundle.app import cli
     out = []
     with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
-        base = compose(config_name="config", overrides=["lattice=axisymmetric"])
+        # the per-node grid of section 7 (its N_x, N_p are per node)
+        base = compose(config_name="config", overrides=["lattice=axisymmetric", "material=thesis_per_node",
+                                                        "lattice.length=1.4"])
     for nx in (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8):
         for np_ in (0.0, 0.05, 0.1, 0.15, 0.2):
             model = cli.build_model(base, nx=nx, np=np_)

@@ -1,4 +1,6 @@
-"""docs/convergence.png from experiments/convergence/results.json (matplotlib object API, no pyplot)."""
+"""docs/convergence.png from experiments/convergence/results.json (matplotlib object API, no pyplot),
+and the markdown table of experiments/convergence/README.md with the observed orders
+(``log2(|v_n - v_2n| / |v_2n - v_4n|)`` over each three consecutive n, seed means)."""
 from __future__ import annotations
 
 import json
@@ -11,11 +13,41 @@ HERE = pathlib.Path(__file__).parent
 ROOT = HERE.parent.parent
 
 
+QTY = [("energy_per_length", "energy / length"), ("end_shortening", "mean end shortening"),
+       ("pinch_depth", "max pinch depth")]
+
+
+def table(rows):
+    import math
+
+    lines = []
+    for sc in sorted({r["scene"] for r in rows}):
+        rs = [r for r in rows if r["scene"] == sc]
+        ns = sorted({r["n"] for r in rs})
+        lines.append(f"| {sc} | | " + " | ".join(f"n = {n}" for n in ns) + " | observed order |")
+        lines.append("| --- | --- | " + " | ".join("---" for _ in ns) + " | --- |")
+        for key, label in QTY:
+            v = [sum(r[key] for r in rs if r["n"] == n) / sum(1 for r in rs if r["n"] == n) for n in ns]
+            orders = []
+            for i in range(len(v) - 2):
+                a, b = abs(v[i] - v[i + 1]), abs(v[i + 1] - v[i + 2])
+                orders.append(f"{math.log2(a / b):.2f}" if a > 0 and b > 0 else "-")
+            lines.append(f"| | {label} | " + " | ".join(f"{x:.6f}" for x in v) + " | " + ", ".join(orders) + " |")
+        labs = []
+        for n in ns:
+            g = sorted((r for r in rs if r["n"] == n), key=lambda r: r["seed"])
+            labs.append("; ".join(f"s{r['seed']} {r['label']}{' (alt.)' if r['alternating'] else ''} "
+                                  f"{''.join('+' if h > 0 else '-' if h < 0 else '0' for h in r['ring_handedness'])} "
+                                  f"{r['status']}" for r in g))
+        lines.append("| | seeds: label, ring senses, status | " + " | ".join(labs) + " | |")
+    return "\n".join(lines)
+
+
 def main():
     rows = json.loads((HERE / "results.json").read_text())
+    print(table(rows))
     scenes = sorted({r["scene"] for r in rows})
-    qty = [("energy_per_length", "energy / length"), ("end_shortening", "mean end shortening"),
-           ("pinch_depth", "max pinch depth")]
+    qty = QTY
     fig = Figure(figsize=(11, 3.2 * len(scenes)), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(len(scenes), len(qty), squeeze=False)
@@ -24,7 +56,8 @@ def main():
         for j, (key, label) in enumerate(qty):
             ax = axes[i][j]
             for seed, marker in ((0, "o"), (1, "s"), (2, "^")):
-                pts = sorted((r["n"], r[key], r["converged"], r["label"]) for r in rs if r["seed"] == seed)
+                pts = sorted((r["n"], r[key], r["status"] == "converged", r["label"]) for r in rs
+                             if r["seed"] == seed)
                 if not pts:
                     continue
                 ax.plot([p[0] for p in pts], [p[1] for p in pts], "-", color="0.6", lw=0.8)
@@ -43,8 +76,8 @@ def main():
                                                        + ("" if r["converged"] else " (not conv.)")
                                                        for r in rs})),
                          transform=axes[i][-1].transAxes, fontsize=7, va="center")
-    fig.suptitle("Per-length coefficients held fixed while n is refined (filled: converged, hollow red: "
-                 "stopped at the time limit); marker = seed", fontsize=10)
+    fig.suptitle("The command line's per-length defaults held fixed while n is refined (filled: certified "
+                 "minimum, hollow red: not); marker = seed", fontsize=10)
     out = ROOT / "docs" / "convergence.png"
     fig.savefig(out, dpi=110)
     print(out)

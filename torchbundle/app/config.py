@@ -158,7 +158,8 @@ class MaterialConfig:
     """Stiffnesses and penalties (docs/model.md §3–4): bending ``b_int``/``b_ext``,
     springs ``k`` (diagonals ``k_diag``, default ``k``), non-overlap ``c1``,
     ``c2`` (``signed`` tetrahedron volumes), end penalty ``c3``. The one
-    source of these defaults is ``conf/config.yaml``; the term catalogue
+    source of these defaults is the ``material`` group (``conf/material/``:
+    ``per_length``, the default, or ``thesis_per_node``); the term catalogue
     interpolates them."""
 
     b_int: float = MISSING

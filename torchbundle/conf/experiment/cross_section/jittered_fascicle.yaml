@@ -9,9 +9,9 @@
 # the shared 2-core machine.
 #   python -m torchbundle experiment=cross_section/jittered_fascicle
 defaults:
+  - /term_catalogue@params.term_library.containment: containment
   # measured and documented with the 2026 per-node calibration (docs/calibration.md)
   - override /material: thesis_per_node
-  - /term_catalogue@params.term_library.containment: containment
   - override /lattice: triangulated
 
 name: jittered_fascicle
