@@ -8,6 +8,7 @@ import pathlib
 
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import NullLocator
 
 HERE = pathlib.Path(__file__).parent
 ROOT = HERE.parent.parent
@@ -48,9 +49,9 @@ def main():
     print(table(rows))
     scenes = sorted({r["scene"] for r in rows})
     qty = QTY
-    fig = Figure(figsize=(11, 3.2 * len(scenes)), layout="constrained")
+    fig = Figure(figsize=(14, 3.2 * len(scenes)), layout="constrained")
     FigureCanvasAgg(fig)
-    axes = fig.subplots(len(scenes), len(qty), squeeze=False)
+    axes = fig.subplots(len(scenes), len(qty) + 1, squeeze=False)
     for i, sc in enumerate(scenes):
         rs = [r for r in rows if r["scene"] == sc]
         for j, (key, label) in enumerate(qty):
@@ -72,10 +73,24 @@ def main():
             if j == 0:
                 labs = ", ".join(f"n={r['n']} s{r['seed']}: {r['label']}" for r in sorted(rs, key=lambda r: (r["n"], r["seed"])))
                 ax.set_title(sc, loc="left", fontsize=10)
-        axes[i][-1].text(1.02, 0.5, "\n".join(sorted({f"n={r['n']} seed {r['seed']}: {r['label']}"
-                                                       + ("" if r["converged"] else " (not conv.)")
-                                                       for r in rs})),
-                         transform=axes[i][-1].transAxes, fontsize=7, va="center")
+        # the observed order: |v_n - v_2n| (seed means) against n on log-log axes, beside n^-2
+        ax = axes[i][-1]
+        ns = sorted({r["n"] for r in rs})
+        for (key, label), marker in zip(qty, "osd"):
+            v = [sum(r[key] for r in rs if r["n"] == n) / sum(1 for r in rs if r["n"] == n) for n in ns]
+            d = [abs(a - b) / max(abs(b), 1e-300) for a, b in zip(v, v[1:])]
+            pts = [(n, x) for n, x in zip(ns, d) if x > 0]
+            if pts:
+                ax.loglog([p[0] for p in pts], [p[1] for p in pts], marker + "-", ms=5, lw=0.8, label=label)
+        ref = [n for n in ns[:-1]]
+        if ref:
+            ax.loglog(ref, [0.1 * (ref[0] / n) ** 2 for n in ref], "k--", lw=0.8, label="slope −2")
+        ax.xaxis.set_minor_locator(NullLocator())
+        ax.set_xticks(ns[:-1])
+        ax.set_xticklabels([str(n) for n in ns[:-1]])
+        ax.set_xlabel("n (difference to 2n)")
+        ax.set_ylabel("|v(n) − v(2n)| / |v(2n)|")
+        ax.legend(fontsize=7)
     fig.suptitle("The command line's per-length defaults held fixed while n is refined (filled: certified "
                  "minimum, hollow red: not); marker = seed", fontsize=10)
     out = ROOT / "docs" / "convergence.png"
