@@ -574,3 +574,43 @@ def test_solver_compile_compiles_the_model_before_the_solve(monkeypatch):
     assert seen == [model] and bool(res.converged)
     with pytest.raises(Exception, match="compile"):
         make_cfg(*TINY, "solver.compile=maybe")
+
+
+def test_tb_per_node_reads_a_thesis_load_per_node_and_names_what_it_needs():
+    """``${tb_per_node:v}``: v * thesis_n / L per unit length with scaling=per_length (the same
+    total force as v on each of thesis_n nodes), v itself with scaling=thesis."""
+    from torchbundle.app.config import per_node
+
+    cfg = make_cfg("experiment=thesis/fig8_3_torsional", "lattice.length=2.0", "material.thesis_n=10")
+    assert cfg.loads.np == pytest.approx(0.1 * 10 / 2.0, rel=1e-15)
+    assert make_cfg("experiment=thesis/fig8_3_torsional", "material.scaling=thesis").loads.np == 0.1
+    # a literal override is per unit length; the resolver can be quoted on the command line
+    assert make_cfg("loads.np=0.5").loads.np == 0.5
+    assert make_cfg("lattice.length=1.5", "loads.np=${tb_per_node:0.2}").loads.np == pytest.approx(1.6)
+    # the model gets the per-length value: the total pinch force equals the per-node one at thesis_n nodes
+    m = cli.build_model(make_cfg("experiment=thesis/fig8_3_torsional"))
+    assert float(m.term("radial_pinch").force) == pytest.approx(0.1 * 12 / m.lattice.length)
+    with pytest.raises(ValueError, match="tb_per_node: a per-node value needs lattice.length to convert it"):
+        per_node(0.1, _root_=OmegaConf.create({"material": {"scaling": "per_length", "thesis_n": 12}}))
+    with pytest.raises(ValueError, match="tb_per_node: lattice.length must be > 0, got -1.0"):
+        per_node(0.1, _root_=OmegaConf.create({"material": {"scaling": "per_length"}, "lattice": {"length": -1}}))
+
+
+def test_material_thesis_per_node_is_the_2026_calibration():
+    """material=thesis_per_node rebuilds the per-node model the thesis scenes had before the
+    recalibration: per-node sums, chiral cut, penalty clamp, K = 0.07, C1 = 1e-3 (energy to the bit
+    at a random state against the model written out by hand)."""
+    cfg = make_cfg("experiment=thesis/fig8_3_torsional", "material=thesis_per_node", "lattice.length=1.4")
+    assert str(cfg.bc.clamp.value) == "penalty" and cfg.loads.np == 0.1
+    m = cli.build_model(cfg)
+    lat = tb.AxisymmetricLattice(5, 15, 12, 1.4)
+    ref = tb.Model(lat, [tb.Bending(0.01, 0.1), tb.Springs(0.07), tb.NonOverlap(1e-3, 4.0, cut="thesis"),
+                         tb.AxialLoad(0.4), tb.RadialPinchLoad(0.1)],
+                   boundary=[tb.Clamped(100.0), tb.Pinned(100.0)], scaling="thesis")
+    q = ref.initial_state(2, 0.2)
+    assert float(m.energy(q)) == float(ref.energy(q))
+    # and the default is the recalibrated per-length model, its own numbers
+    d = cli.build_model(make_cfg("experiment=thesis/fig8_3_torsional"))
+    assert d.scaling == "per_length" and d.lattice.length == 1.15
+    assert [type(t).__name__ for t in d.terms][-2:] == ["ClampedJoint", "Pinned"]
+    assert float(d.term("springs").k) == 0.15 and float(d.term("non_overlap").c1) == 0.1

@@ -48,3 +48,20 @@ def test_scenario_runs_end_to_end_at_reduced_size(scene, tmp_path):
         assert (loads.ny != 0 or loads.nz != 0) == ("pinch" in names)
     else:
         assert (loads.np != 0) == ("radial_pinch" in names)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scene, label", [("fig6_1_pinched", "pinched"), ("fig8_1_pinched", "pinched"),
+                                          ("fig6_5_breakthrough", "breakthrough"), ("fig6_7_rotation", "rotated")])
+def test_recalibrated_defaults_show_the_thesis_behaviour(scene, label):
+    """The recalibration's claim (docs/calibration.md, "Recalibrated"): at the command line's
+    per-length defaults, full size, n = 12, seed 0, these scenes are certified minima with the
+    thesis's label (6.1 and 8.1 were not pinched before it)."""
+    import torchbundle as tb
+
+    with initialize_config_dir(config_dir=str(CONF), version_base=None):
+        cfg = compose(config_name="config", overrides=[f"experiment=thesis/{scene}", "render=off"])
+    model = cli.build_model(cfg)
+    res = tb.minimize(model, model.initial_state(0, float(cfg.solver.amplitude)), method="auto", gtol=1e-6)
+    assert res.status == "converged" and bool(res.stable)
+    assert tb.analysis.classify(model, res.q).label == label
