@@ -315,11 +315,10 @@ def per_node(value, *, _root_) -> float:
     from omegaconf import OmegaConf
 
     v = float(value)
-    mat = _root_.get("material")
     scaling = str(OmegaConf.select(_root_, "material.scaling", default="per_length"))
-    if scaling.endswith("thesis"):
+    if scaling.endswith("thesis"):  # the Enum member or its name
         return v
-    n0 = int(mat.get("thesis_n", 12)) if mat is not None else 12
+    n0 = int(OmegaConf.select(_root_, "material.thesis_n", default=12))
     length = OmegaConf.select(_root_, "lattice.length")
     if length is None:
         raise ValueError("tb_per_node: a per-node value needs lattice.length to convert it")
