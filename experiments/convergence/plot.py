@@ -1,6 +1,7 @@
 """docs/convergence.png from experiments/convergence/results.json (matplotlib object API, no pyplot),
 and the markdown table of experiments/convergence/README.md with the observed orders
-(``log2(|v_n - v_2n| / |v_2n - v_4n|)`` over each three consecutive n, seed means)."""
+(``log2(|v_n - v_2n| / |v_2n - v_4n|)`` over each three consecutive n, seed means of the
+certified minima; a solve that is not one is drawn hollow red and left out of the table)."""
 from __future__ import annotations
 
 import json
@@ -23,7 +24,7 @@ def table(rows):
 
     lines = []
     for sc in sorted({r["scene"] for r in rows}):
-        rs = [r for r in rows if r["scene"] == sc]
+        rs = [r for r in rows if r["scene"] == sc and r["status"] == "converged"]  # certified minima only
         ns = sorted({r["n"] for r in rs})
         lines.append(f"| {sc} | | " + " | ".join(f"n = {n}" for n in ns) + " | observed order |")
         lines.append("| --- | --- | " + " | ".join("---" for _ in ns) + " | --- |")
@@ -73,8 +74,9 @@ def main():
             if j == 0:
                 labs = ", ".join(f"n={r['n']} s{r['seed']}: {r['label']}" for r in sorted(rs, key=lambda r: (r["n"], r["seed"])))
                 ax.set_title(sc, loc="left", fontsize=10)
-        # the observed order: |v_n - v_2n| (seed means) against n on log-log axes, beside n^-2
+        # the observed order: |v_n - v_2n| (seed means of the certified minima) against n, beside n^-2
         ax = axes[i][-1]
+        rs = [r for r in rs if r["status"] == "converged"]
         ns = sorted({r["n"] for r in rs})
         for (key, label), marker in zip(qty, "osd"):
             v = [sum(r[key] for r in rs if r["n"] == n) / sum(1 for r in rs if r["n"] == n) for n in ns]
