@@ -51,12 +51,10 @@ def thesis_scenes():
         "remeasure", pathlib.Path(__file__).resolve().parents[1] / "calibration" / "remeasure.py")
     rm = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(rm)
+    overrides = {name: rm.per_node_overrides(name) for name in names}  # composes: outside the context below
     with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
         for name in names:
-            kind = str(compose(config_name="config", overrides=[f"experiment=thesis/{name}"]).lattice._target_)
-            kind = "cartesian" if "Cartesian" in kind else "axisymmetric"
-            cfg = compose(config_name="config", overrides=[f"experiment=thesis/{name}", "material=thesis_per_node",
-                                                           *rm.per_node_overrides(name, kind)])
+            cfg = compose(config_name="config", overrides=[f"experiment=thesis/{name}", *overrides[name]])
             out.append((name, cfg, cli.build_model(cfg)))
     return out
 

@@ -120,7 +120,7 @@ def run(args):
             out.append(one)
         rows += out
         save(rows)
-        ok = sum(_shows(r, rows) for r in out)
+        ok = sum(_shows(r) for r in out)
         print(f"{args.kind} L={L} n={args.n} k={mat['k']} c1={mat['c1']} c2={mat['c2']}: "
               f"{len(out)} solves in {wall:.0f} s, shows {ok}/{len(out)}, status "
               f"{dict(collections.Counter(r['status'] for r in out))}, "
@@ -144,7 +144,7 @@ class _Pick:
         return v
 
 
-def _shows(r, rows) -> bool:
+def _shows(r) -> bool:
     _, test = RM.BEHAVIOUR[r["scene"]]
     return bool(test(r))
 
@@ -156,7 +156,7 @@ def score(args):
     by = collections.defaultdict(lambda: collections.defaultdict(list))
     for r in rows:
         by[(r["k"], r["c1"], r["c2"])][(r["kind"], r["L"], r["scene"])].append(
-            _shows(r, rows) and r["status"] == "converged" and r["stable"] is not False)
+            _shows(r) and r["status"] == "converged" and r["stable"] is not False)
     table = []
     for mat, cells in by.items():
         for La in sorted({L for (kd, L, _) in cells if kd == "axisymmetric"}) or [None]:

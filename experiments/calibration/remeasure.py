@@ -90,19 +90,23 @@ def make_cfg(overrides):
 
 
 # The per-node calibration this script converts (the command line's defaults until the
-# recalibration of docs/calibration.md): material, bundle lengths and the two scenes' own K.
-PER_NODE_2026 = dict(k=0.07, c1=1e-3, c2=4.0, length={"axisymmetric": 1.4, "cartesian": 2.5},
-                     scene_length={"fig6_4_internal": 3.2}, scene_k={"fig6_11_divergence": 1e-4,
-                                                                      "fig6_12_stiff_springs": 1e-3})
+# recalibration of docs/calibration.md): conf/material/thesis_per_node.yaml, with the bundle
+# lengths and the two scenes' own per-node K it was calibrated with.
+PER_NODE_LENGTH = {"axisymmetric": 1.4, "cartesian": 2.5, "fig6_4_internal": 3.2}
+PER_NODE_K = {"fig6_11_divergence": 1e-4, "fig6_12_stiff_springs": 1e-3}
 
 
-def per_node_overrides(scene: str, kind: str) -> list[str]:
-    """The overrides that rebuild the 2026 per-node calibration of ``scene``: the thesis's scaling
-    and cut (so the scenes' ``${tb_per_node:v}`` loads stay ``v`` per node), its material, lengths."""
-    c = PER_NODE_2026
-    L = c["scene_length"].get(scene, c["length"][kind])
-    return ["material.scaling=thesis", "material.cut=thesis", f"material.k={c['scene_k'].get(scene, c['k'])}",
-            "material.k_diag=null", f"material.c1={c['c1']}", f"material.c2={c['c2']}", f"lattice.length={L}"]
+def lattice_kind(cfg) -> str:
+    return "cartesian" if "Cartesian" in str(cfg.lattice._target_) else "axisymmetric"
+
+
+def per_node_overrides(scene: str) -> list[str]:
+    """The overrides that rebuild the 2026 per-node calibration of thesis ``scene``:
+    ``material=thesis_per_node`` (so the scenes' ``${tb_per_node:v}`` loads stay ``v`` per node),
+    its length and, for 6.11/6.12, their per-node K."""
+    L = PER_NODE_LENGTH.get(scene) or PER_NODE_LENGTH[lattice_kind(make_cfg([f"experiment=thesis/{scene}"]))]
+    k = [f"material.k={PER_NODE_K[scene]}", "material.k_diag=null"] if scene in PER_NODE_K else []
+    return ["material=thesis_per_node", f"lattice.length={L}", *k]
 
 
 def direct_overrides(scene: str, n: int, clamp: str) -> tuple[list[str], dict]:
@@ -113,7 +117,7 @@ def direct_overrides(scene: str, n: int, clamp: str) -> tuple[list[str], dict]:
     ov = [f"experiment=thesis/{thesis}", *extra, f"lattice.n={n}", f"bc.clamp={clamp}", "render=off"]
     cfg = make_cfg(ov)
     lat, mat, loads = cfg.lattice, cfg.material, cfg.loads
-    kind = "cartesian" if "Cartesian" in str(lat._target_) else "axisymmetric"
+    kind = lattice_kind(cfg)
     coef = dict(k=float(mat.k), k_diag=None if mat.k_diag is None else float(mat.k_diag), c1=float(mat.c1),
                 c2=float(mat.c2), np=float(loads.np), ny=float(loads.ny), nz=float(loads.nz),
                 nrot=float(loads.nrot), nx=float(loads.nx), L=float(lat.length), kind=kind)
@@ -125,13 +129,10 @@ def per_length_overrides(scene: str, n: int, clamp: str) -> tuple[list[str], dic
     if DIRECT:
         return direct_overrides(scene, n, clamp)
     thesis, extra = ONSET.get(scene, (scene, []))
-    kind = "cartesian" if "cartesian" in str(make_cfg([f"experiment=thesis/{thesis}"]).lattice._target_).lower() \
-        else "axisymmetric"
-    extra = [*extra, *per_node_overrides(thesis, kind)]
-    base = make_cfg([f"experiment=thesis/{thesis}", *extra])
+    base = make_cfg([f"experiment=thesis/{thesis}", *extra, *per_node_overrides(thesis)])
     lat, mat, loads = base.lattice, base.material, base.loads
     L = float(lat.length)
-    kind = "cartesian" if "Cartesian" in str(lat._target_) else "axisymmetric"
+    kind = lattice_kind(base)
     d0 = float(lat.width) / (int(lat.m) - 1) if kind == "cartesian" else float(lat.radius) / int(lat.l)
     K = float(mat.k)
     kd_node = float(mat.k_diag) if mat.k_diag is not None else K
