@@ -96,8 +96,9 @@ class Geometry:
     * ``q`` (..., 2, F, n): the angles (also ``theta``, ``phi``, (..., F, n));
     * ``lattice``: the lattice (index tensors, ``base``, ``r``, ...);
     * component-first (contiguous per component; what the built-in terms use):
-      ``tc`` (..., 3, F, n) tangents, ``xc`` (..., 3, F, n) nodes ``k = 1..n``
-      and ``xc_before`` (..., 3, F, n) nodes ``k-1`` of the same slices;
+      ``tc`` (..., 3, F, n) tangents, ``tcum`` (..., 3, F, n) their cumulative
+      sums, ``xc`` (..., 3, F, n) nodes ``k = 1..n`` (``base + r tcum``) and
+      ``xc_before`` (..., 3, F, n) nodes ``k-1`` of the same slices;
     * node-last views of the same numbers: ``t`` (..., F, n, 3),
       ``x_after`` and ``x_before`` (..., F, n, 3), and ``x`` (..., F, n+1, 3)
       with ``x[..., f, 0, :] = base[f]`` (built on first use).
@@ -116,17 +117,28 @@ class Geometry:
         self.tc = t.movedim(-1, -3)
         self.xc = x[..., 1:, :].movedim(-1, -3)
         self.xc_before = x[..., :-1, :].movedim(-1, -3)
+        self._tcum = None
 
     @classmethod
     def from_angles(cls, q: torch.Tensor, lattice: Lattice) -> "Geometry":
         tc = tangent_components(q)
-        xc = node_components(tc, lattice.base, lattice.r)
+        tcum = torch.cumsum(tc, dim=-1)
+        xc = tcum * lattice.r + lattice.base.t()[..., None]  # node_components, with the sum kept
         geom = cls.__new__(cls)
         geom.q, geom.lattice = q, lattice
         geom._t = geom._x = None
-        geom.tc, geom.xc = tc, xc
+        geom.tc, geom.xc, geom._tcum = tc, xc, tcum
         geom.xc_before = xc - lattice.r * tc
         return geom
+
+    @property
+    def tcum(self) -> torch.Tensor:
+        """``Σ_{s≤k} t_s`` (..., 3, F, n), component-first: the nodes are
+        ``base + r tcum``. A term that needs differences of nodes of close
+        filaments (the springs) takes them from here without cancellation."""
+        if self._tcum is None:
+            self._tcum = torch.cumsum(self.tc, dim=-1)
+        return self._tcum
 
     @property
     def t(self) -> torch.Tensor:

@@ -121,11 +121,13 @@ class Springs(EnergyTerm):
             raise ValueError("Springs.link_strains is the per_length coupling; this model has scaling='thesis'")
         P = self.pairs_ab.shape[1]
         ta, tb = _ends(geom.tc, self.pairs_ab, P)
-        # Δ_k = m[b,k] - m[a,k] = D0 + r (Σ_{s<k} (t_b - t_a)_s + (t_b - t_a)_k / 2), summed from the
-        # tangent differences: exactly D0 at q = 0 (zero strain, not rounding), no cancellation
-        # between the positions of close neighbours
+        ca, cb = _ends(geom.tcum, self.pairs_ab, P)
+        # Δ_k = m[b,k] - m[a,k] = D0 + r (Σ_{s<=k} (t_b - t_a)_s - (t_b - t_a)_k / 2), from the
+        # cumulative tangent sums rather than the nodes: exactly D0 at q = 0 (zero strain, not
+        # rounding), no cancellation against the bases of close neighbours, and each slice reads
+        # only its own sums (so the Hessian in geom's arrays stays banded, solvers/operators.py)
         dt = tb - ta
-        delta = self.d0_vec[..., None] + self.edge * (torch.cumsum(dt, dim=-1) - 0.5 * dt)
+        delta = self.d0_vec[..., None] + self.edge * ((cb - ca) - 0.5 * dt)
         # δ = Δ·τ with τ = (t_a + t_b)/2, |τ| = cos(α/2) <= 1 for tangents at an angle α: smooth even
         # where the neighbours' tangents are opposite (a normalised mean tangent is undefined there),
         # and |Δ|² - δ² >= 0 (Cauchy-Schwarz)

@@ -1,0 +1,239 @@
+"""Trust-region Newton-Krylov (Steihaug-Toint CG) on Hessian-vector products.
+
+No Hessian is assembled. Each step builds the gradient graph once at the
+current state (:class:`~.operators.HessianOperator`) and solves the Newton
+system ``H p = -g`` inexactly by conjugate gradients preconditioned by the
+per-filament blocks (:class:`~.operators.BlockPreconditioner`), inside a
+trust region measured in the preconditioner's norm. CG stops at the trust
+region's edge, on a direction of negative curvature (followed to the edge:
+a saddle is left downhill), or when the residual has fallen by the forcing
+factor ``eta = min(0.5, sqrt(|g| / |g_0|))`` (superlinear convergence near
+a minimum). A step is taken when the energy falls by at least a tenth of
+the model's prediction; the radius grows after good steps and shrinks
+after bad ones.
+
+Cost per step: one graph, and as many products as CG iterations (about 50
+with the blocks, at any n; docs/solvers.md, "Scale"), each about one
+gradient evaluation. The blocks are formed from ``colours x 2n`` batched
+products; they are a preconditioner, so they are reused while they work and
+formed again when CG starts to need more than twice the iterations it took
+just after they were formed, or every ``refresh`` steps.
+
+The solver is written as jax-md writes its minimisers: a state
+(:class:`KrylovState`), :func:`init` and :func:`step`; :func:`newton_krylov`
+is the loop around them, with the time limit checked inside CG and inside
+the preconditioner's products, so a limit holds to within one product.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import torch
+
+from ._track import _attach_partial, _Converged, _finish, _Tracker
+from .memory import MemoryGuard, MemoryLimitError
+from .operators import BlockPreconditioner, HessianOperator
+from .result import IterationInfo, grad_rms
+
+
+@dataclass
+class KrylovState:
+    """Everything one Newton-Krylov step carries to the next."""
+
+    q: torch.Tensor
+    e: float
+    g: torch.Tensor
+    radius: float             # trust radius, in the preconditioner's norm
+    prec: BlockPreconditioner
+    g0_norm: float
+    iteration: int = 0
+    cg_iterations: int = 0    # in all steps
+    cg_last: int = 0
+    cg_after_update: int = 0  # CG iterations of the first step after the blocks were formed
+    steps_since_update: int = 0
+    rejected: int = 0         # steps in a row that did not lower the energy
+    op: HessianOperator | None = None
+    stats: dict = field(default_factory=dict)
+
+
+def init(model, q0: torch.Tensor, *, deadline: float | None = None) -> KrylovState:
+    """The first state at ``q0``: energy, gradient, blocks, and a trust radius
+    of one preconditioned gradient step."""
+    op = HessianOperator(model, q0)
+    prec = BlockPreconditioner(model)
+    prec.update(q0, deadline)
+    g = op.gradient
+    z = prec.apply(g)
+    radius = math.sqrt(max(float((g * z).sum()), 0.0)) or 1.0
+    return KrylovState(q=q0.detach().clone(), e=float(op.energy), g=g, radius=radius, prec=prec,
+                       g0_norm=float(g.norm()) or 1.0, op=op)
+
+
+def steihaug_cg(op: HessianOperator, prec: BlockPreconditioner, g: torch.Tensor, radius: float, tol: float,
+                max_iter: int, deadline: float | None = None):
+    """Approximately minimise ``m(p) = g.p + p.H p / 2`` over ``|p|_M <= radius``.
+
+    Returns ``(p, iterations, how)`` with ``how`` one of ``"converged"``,
+    ``"boundary"``, ``"negative curvature"`` or ``"max_iter"``. The M-norms of
+    the iterates follow the recurrences of Conn, Gould & Toint (Trust-Region
+    Methods, §7.5), so the preconditioner is only ever applied as ``M^-1``.
+    """
+    p = torch.zeros_like(g)
+    r = g.clone()
+    z = prec.apply(r)
+    d = -z
+    rz = float((r * z).sum())
+    pMp, pMd, dMd = 0.0, 0.0, rz
+    if math.sqrt(float((r * r).sum())) <= tol:
+        return p, 0, "converged"
+    for j in range(1, max_iter + 1):
+        if deadline is not None and time.perf_counter() > deadline:
+            raise TimeoutError("time limit reached inside conjugate gradients")
+        Hd = op.matvec(d)
+        dHd = float((d * Hd).sum())
+        if dHd <= 0:
+            return p + _to_boundary(pMp, pMd, dMd, radius) * d, j, "negative curvature"
+        alpha = rz / dHd
+        pMp_next = pMp + 2 * alpha * pMd + alpha * alpha * dMd
+        if pMp_next >= radius * radius:
+            return p + _to_boundary(pMp, pMd, dMd, radius) * d, j, "boundary"
+        p = p + alpha * d
+        r = r + alpha * Hd
+        if math.sqrt(float((r * r).sum())) <= tol:
+            return p, j, "converged"
+        z = prec.apply(r)
+        rz_next = float((r * z).sum())
+        beta = rz_next / rz
+        rz = rz_next
+        pMp = pMp_next
+        pMd = beta * (pMd + alpha * dMd)
+        dMd = rz + beta * beta * dMd
+        d = -z + beta * d
+    return p, max_iter, "max_iter"
+
+
+def _to_boundary(pMp, pMd, dMd, radius) -> float:
+    """The ``tau >= 0`` with ``|p + tau d|_M = radius``."""
+    disc = max(pMd * pMd + dMd * (radius * radius - pMp), 0.0)
+    return (-pMd + math.sqrt(disc)) / max(dMd, 1e-300)
+
+
+def step(model, s: KrylovState, *, tracker: _Tracker, max_step: float, max_cg: int, refresh: int,
+         deadline: float | None, evaluate: Callable) -> KrylovState:
+    """One Newton-Krylov iteration from ``s`` (in place); raises ``_Converged`` at gtol or the time limit."""
+    s.iteration += 1
+    if s.op is None:
+        s.op = HessianOperator(model, s.q)
+    g = s.g
+    gnorm = float(g.norm())
+    eta = min(0.5, math.sqrt(gnorm / s.g0_norm))
+    tol = max(eta * gnorm, 0.1 * tracker.gtol * math.sqrt(g.numel()))
+    p, its, how = steihaug_cg(s.op, s.prec, g, s.radius, tol, max_cg, deadline)
+    s.cg_iterations += its
+    s.cg_last = its
+    big = float(p.abs().max())
+    if big > max_step:
+        p = p * (max_step / big)
+    Hp = s.op.matvec(p)
+    pred = -(float((g * p).sum()) + 0.5 * float((p * Hp).sum()))
+    e1, g1 = evaluate(s.q + p)
+    f1 = float(e1)
+    finite = math.isfinite(f1) and bool(torch.isfinite(g1).all())
+    eps = torch.finfo(g.dtype).eps
+    noise = 100 * eps * (abs(s.e) + 1.0)
+    decrease = s.e - f1
+    ok = finite and pred > 0 and (decrease >= 0.1 * pred or (
+        pred < noise and decrease > -noise and float(g1.norm()) < gnorm))
+    if ok:
+        ratio = decrease / pred if pred > noise else 1.0
+        s.q, s.e, s.g = s.q + p, f1, g1
+        s.op = None
+        s.rejected = 0
+        if ratio > 0.75 and how in ("boundary", "negative curvature"):
+            s.radius *= 2.0
+        elif ratio < 0.25:
+            s.radius *= 0.25
+        s.steps_since_update += 1
+        if s.steps_since_update == 1:
+            s.cg_after_update = max(its, 1)
+        stale = s.steps_since_update >= refresh or (its > 2 * s.cg_after_update and its > 20)
+        if stale:
+            s.prec.update(s.q, deadline)
+            s.steps_since_update = 0
+        tracker.record(s.q, e1, g1)  # raises _Converged at gtol
+    else:
+        if finite:
+            tracker.evals += 1
+        else:
+            tracker.reject()
+        s.rejected += 1
+        s.radius *= 0.25
+    return s
+
+
+def newton_krylov(model, q0, *, gtol: float, max_iter: int, time_limit: float | None, callback: Callable | None,
+                  on_nonfinite: str, max_step: float = 0.5, max_cg: int = 500, refresh: int = 10,
+                  memory_limit: float | None = None, **_):
+    """Minimise one scene of ``model`` from ``q0`` (2, F, n) by trust-region Newton-Krylov.
+
+    ``max_step``: the largest change of any angle in one step (radians).
+    ``max_cg``: the CG iterations of one step. ``refresh``: form the blocks
+    again at least every ``refresh`` accepted steps. ``memory_limit``: bytes
+    of resident memory the process may reach (:mod:`.memory`).
+    Returns a :class:`~torchbundle.solvers.result.Result` with ``method="newton_krylov"``; the last
+    preconditioner rides on ``result._preconditioner`` for the certificate.
+    """
+    t0 = time.perf_counter()
+    tracker = _Tracker(gtol, time_limit, t0)
+    deadline = None if time_limit is None else t0 + time_limit
+    guard = MemoryGuard(memory_limit)
+    history: list = []
+    converged, message, s = False, "", None
+    rejected_max = 30
+
+    def evaluate(x):
+        guard.check()
+        e, g = model.energy_and_grad(x)
+        return e.detach(), g.detach()
+
+    try:
+        e, g = evaluate(q0)
+        tracker.record(q0, e, g)
+        if not (math.isfinite(float(e)) and bool(torch.isfinite(g).all())):
+            return _finish(model, tracker, q0, False, 0, t0, "non-finite start", "newton_krylov", history,
+                           on_nonfinite)
+        s = init(model, q0, deadline=deadline)
+        while s.iteration < max_iter:
+            step(model, s, tracker=tracker, max_step=max_step, max_cg=max_cg, refresh=refresh, deadline=deadline,
+                 evaluate=evaluate)
+            history.append(tracker.best_e)
+            if callback is not None:
+                callback(IterationInfo(s.iteration, tracker.best_e, float(grad_rms(tracker.best_g)),
+                                       time.perf_counter() - t0, tracker.evals))
+            if s.rejected >= rejected_max:
+                message = "stopped: no Newton-Krylov step lowers the energy or the gradient (gradient RMS above gtol)"
+                break
+        else:
+            message = f"reached max_iter={max_iter} (gradient RMS above gtol)"
+    except _Converged:
+        converged = not tracker.timed_out
+        message = "converged: gradient RMS <= gtol" if converged else f"reached time_limit={time_limit}s"
+    except TimeoutError as exc:
+        tracker.timed_out = True
+        message = f"reached time_limit={time_limit}s ({exc})"
+    except MemoryLimitError as exc:
+        message = f"stopped: {exc}"
+    except KeyboardInterrupt as exc:
+        _attach_partial(exc, model, tracker, q0, 0 if s is None else s.iteration, t0, "newton_krylov", history)
+        raise
+    it = 0 if s is None else s.iteration
+    res = _finish(model, tracker, q0, converged, it, t0, message, "newton_krylov", history, on_nonfinite,
+                  hit_max_iter=it >= max_iter or "memory" in message)
+    res._preconditioner = None if s is None else s.prec
+    res.stats = {} if s is None else dict(cg_iterations=s.cg_iterations, preconditioner_updates=s.prec.updates,
+                                          products=s.prec.products + s.cg_iterations + 2 * it,
+                                          colours=s.prec.colours)
+    return res
