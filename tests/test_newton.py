@@ -170,40 +170,15 @@ def test_pinned_column_at_four_euler_loads_from_the_first_mode_ends_stable():
 def test_auto_plan_rules():
     filament = rod(64, 1.0, tb.Pinned())
     assert minimize_module.auto_plan(filament, 1e-8) == [("newton", 1e-8)]
-    big = tb.Model(tb.AxisymmetricLattice(5, 15, 12, 1.4), [tb.Bending(0.01, 0.1), tb.Springs(0.07)])
-    assert minimize_module.auto_plan(big, 1e-8) == [("lbfgs", 1e-5), ("newton", 1e-8)]
-    assert minimize_module.auto_plan(big, 1e-4) == [("lbfgs", 1e-4), ("newton", 1e-4)]
+    assert minimize_module.auto_plan(rod(128, 1.0, tb.Pinned()), 1e-8) == [("newton_krylov", 1e-8)]
+    big = tb.Model(tb.AxisymmetricLattice(3, 8, 8, 1.4), [tb.Bending(0.01, 0.1), tb.Springs(0.07)])
+    asm = HessianAssembler(big)
+    assert asm.num_products * asm.N > minimize_module.NEWTON_WORK
+    assert minimize_module.auto_plan(big, 1e-4) == [("newton_krylov", 1e-4)]
     res = tb.minimize(filament, filament.initial_state(0), gtol=1e-8)
     assert res.method == "auto" and res.stages[0] == "newton"
-
-
-def test_auto_plan_puts_compiled_lbfgs_first_where_its_graph_is_at_hand(monkeypatch):
-    """Between NEWTON_WORK_COMPILED and NEWTON_WORK the plan depends on
-    whether a compiled graph of the model is in the process: eager, Newton
-    from the start; at hand, L-BFGS (compiled, by _auto_model) then Newton.
-    A single filament is Newton's either way."""
-    import torchbundle.compiling as compiling
-    mid = tb.Model(tb.AxisymmetricLattice(3, 8, 12, 1.4), [tb.Bending(0.01, 0.1), tb.Springs(0.07)])
-    asm = HessianAssembler(mid)
-    assert minimize_module.NEWTON_WORK_COMPILED < asm.num_products * asm.N <= minimize_module.NEWTON_WORK
-    assert not compiling.in_process(mid)
-    assert minimize_module.auto_plan(mid, 1e-8) == [("newton", 1e-8)]
-    monkeypatch.setattr(compiling, "in_process", lambda model, shape=None: True)
-    assert minimize_module.auto_plan(mid, 1e-8) == [("lbfgs", 1e-5), ("newton", 1e-8)]
-    assert minimize_module.auto_plan(rod(64, 1.0, tb.Pinned()), 1e-8) == [("newton", 1e-8)]
-    seen = []
-    monkeypatch.setattr(compiling, "compile", lambda m: seen.append(m) or m)
-    run_model, method = minimize_module._auto_model(mid, minimize_module.auto_plan(mid, 1e-8))
-    assert method == "scipy" and seen == [run_model] and run_model is not mid
-
-
-def test_auto_on_a_bundle_polishes_lbfgs_with_newton(monkeypatch):
-    monkeypatch.setattr(minimize_module, "NEWTON_WORK", 0)  # force the two-stage plan on a small bundle
-    monkeypatch.setattr(minimize_module, "NEWTON_WORK_COMPILED", 0)
-    model = bundle("axisymmetric")
-    res = tb.minimize(model, model.initial_state(0), gtol=1e-10)
-    assert res.stages[:2] == ["lbfgs", "newton"] and res.stages[-1] == "certify"
-    assert bool(res.converged) and float(res.grad_rms) <= 1e-10 and bool(res.stable)
+    res = tb.minimize(big, big.initial_state(0), gtol=1e-8)
+    assert res.stages == ["newton_krylov", "certify"] and res.status == "converged"
 
 
 def test_newton_float32_reaches_the_float64_minimum():
@@ -243,25 +218,6 @@ def test_minimize_accepts_numpy_scalars_any_layout_and_refuses_bad_types():
         tb.minimize(model, q0[None][:0])
     with pytest.raises(ValueError, match="method must be one of"):
         tb.minimize(model, q0, method="bfgs")
-
-
-def test_auto_compiles_a_copy_only_when_the_compile_is_warm(monkeypatch, tmp_path):
-    import torchbundle.compiling as compiling
-    monkeypatch.setattr(minimize_module, "NEWTON_WORK", 0)  # the L-BFGS stage first
-    monkeypatch.setattr(minimize_module, "NEWTON_WORK_COMPILED", 0)
-    model = bundle("axisymmetric")
-    monkeypatch.setattr(compiling, "_marker", lambda m, shape, dtype, device: tmp_path / "marker")
-    assert not compiling.is_warm(model)
-    plan = minimize_module.auto_plan(model, 1e-6)
-    run_model, method = minimize_module._auto_model(model, plan)
-    assert run_model is model and method == "lbfgs"  # cold: eager torch L-BFGS
-    (tmp_path / "marker").touch()  # an earlier process compiled this structure and shape
-    assert compiling.is_warm(model)
-    seen = []
-    monkeypatch.setattr(compiling, "compile", lambda m: seen.append(m) or m)
-    run_model, method = minimize_module._auto_model(model, plan)
-    assert method == "scipy" and seen == [run_model] and run_model is not model
-    assert not tb.is_compiled(model)  # the caller's model is left eager
 
 
 def test_minimize_implicit_attaches_the_minimum_to_the_coefficients():

@@ -13,8 +13,15 @@ How the eigenvalue is found:
   symmetric factorisation count the negative eigenvalues (Sylvester's law
   of inertia); the lowest eigenvalue is then found by shift-invert Lanczos
   around 0 (no negative ones) or by Lanczos on the matrix (some);
-* otherwise by Lanczos on Hessian-vector products (double backward),
-  warm-started from the previous eigenvector when there is one.
+* otherwise (``matrix_free``: by default when assembling would cost more
+  than ``ASSEMBLY_WORK`` products x unknowns) without any matrix: LOBPCG on
+  Hessian-vector products, preconditioned by the per-filament blocks
+  (:mod:`.operators`), to a residual ``|H v - lam v| <= 1e-6 x`` the
+  Hessian's scale. ``lam`` is a Rayleigh quotient, an upper bound of the
+  lowest eigenvalue, so ``lam < -tol`` proves a saddle; and a block with an
+  eigenvalue below ``-tol`` proves one too (Cauchy's interlacing: the lowest
+  eigenvalue of ``H`` is at most that of any diagonal block), before any
+  iteration. ``stable`` is ``lam > -tol`` at that residual.
 """
 from __future__ import annotations
 
@@ -27,26 +34,49 @@ import torch
 from .hessian import Factor, HessianAssembler
 
 
+# Above this many products x unknowns an assembled Hessian (and its sparse
+# factorisation) costs more than the matrix-free certificate; the crossover
+# is measured in docs/solvers.md ("Scale").
+ASSEMBLY_WORK = 2_000_000
+EIG_RTOL = 1e-8      # stable: lowest eigenvalue > -EIG_RTOL x the Hessian's scale
+LOBPCG_RTOL = 1e-6   # the matrix-free certificate's residual, relative to the Hessian's scale
+
+
 @dataclass
 class Certificate:
-    """``min_eigenvalue`` (float), its eigenvector ``vector`` (2, F, n), ``stable`` (bool: above ``-tol``),
-    ``tol``, ``negatives`` (the count of negative eigenvalues where known) and ``how``."""
+    """``min_eigenvalue`` (float), its eigenvector ``vector`` (2, F, n), ``stable`` (bool: above ``-tol``;
+    None when the matrix-free certificate could not decide: its eigenvalue above ``-tol`` but not converged),
+    ``tol``, ``negatives`` (the count of negative eigenvalues where known), ``how`` and, for the
+    matrix-free certificate, ``residual`` (``|H v - lam v|`` of the unit eigenvector)."""
 
     min_eigenvalue: float
     vector: torch.Tensor
-    stable: bool
+    stable: bool | None
     tol: float
     negatives: int | None
     how: str
+    residual: float | None = None
 
 
 def certify(model, q: torch.Tensor, *, assembler: HessianAssembler | None = None, H=None,
-            max_products: int = 20000, v0: torch.Tensor | None = None) -> Certificate:
-    """The lowest Hessian eigenvalue of one scene at ``q`` (2, F, n) and whether it is a minimum."""
+            max_products: int = 20000, v0: torch.Tensor | None = None, matrix_free: bool | None = None,
+            preconditioner=None, deadline: float | None = None) -> Certificate:
+    """The lowest Hessian eigenvalue of one scene at ``q`` (2, F, n) and whether it is a minimum.
+
+    ``matrix_free``: ``None`` chooses (assembled while it costs at most
+    ``ASSEMBLY_WORK`` products x unknowns); ``preconditioner`` a
+    :class:`~.operators.BlockPreconditioner` to reuse; ``deadline`` a
+    ``time.perf_counter()`` value after which :class:`TimeoutError` is raised."""
     from scipy.sparse.linalg import LinearOperator, eigsh
 
     shape = tuple(q.shape)
     N = int(np.prod(shape))
+    if H is None and matrix_free is None:
+        from .hessian import products_per_assembly
+
+        matrix_free = assembler is None and products_per_assembly(model) * N > ASSEMBLY_WORK
+    if H is None and matrix_free:
+        return certify_matrix_free(model, q, preconditioner=preconditioner, v0=v0, deadline=deadline)
     if H is None:
         asm = assembler if assembler is not None else HessianAssembler(model)
         if asm.num_products <= max_products:
@@ -56,7 +86,7 @@ def certify(model, q: torch.Tensor, *, assembler: HessianAssembler | None = None
         start = None
     if H is not None:
         diag = np.abs(H.diagonal())
-        tol = 1e-8 * float(diag.max() if diag.size else 1.0)
+        tol = EIG_RTOL * float(diag.max() if diag.size else 1.0)
         if N <= 3:
             w, V = np.linalg.eigh(H.toarray())
             lam, vec, neg, how = float(w[0]), V[:, 0], int((w < 0).sum()), "dense"
@@ -77,11 +107,41 @@ def certify(model, q: torch.Tensor, *, assembler: HessianAssembler | None = None
         w, V = eigsh(op, k=1, which="SA", v0=start, tol=1e-6, maxiter=max(300, N))
         lam, vec, neg = float(w[0]), V[:, 0], None
         d = float(np.abs(asm(np.eye(1, N, 0).ravel())).max())
-        tol = 1e-8 * max(d, abs(lam), 1.0)
+        tol = EIG_RTOL * max(d, abs(lam), 1.0)
         how = "Lanczos (Hessian-vector products)"
     vec_t = torch.as_tensor(vec.reshape(shape), dtype=q.dtype, device=q.device)
     return Certificate(min_eigenvalue=lam, vector=vec_t, stable=bool(lam > -tol),
                        tol=tol, negatives=neg, how=how)
+
+
+def certify_matrix_free(model, q: torch.Tensor, *, preconditioner=None, v0: torch.Tensor | None = None,
+                        deadline: float | None = None, rtol: float = LOBPCG_RTOL) -> Certificate:
+    """The certificate without a matrix: block-preconditioned LOBPCG on Hessian-vector products."""
+    from .operators import BlockPreconditioner, HessianOperator, lowest_eigenpair
+
+    op = HessianOperator(model, q)
+    prec = preconditioner if preconditioner is not None else BlockPreconditioner(model)
+    prec.update(q, deadline)  # at this state: the blocks also bound the lowest eigenvalue from above
+    scale = float(1.0 / prec._inv.min()) if prec._inv.numel() else 1.0
+    tol = EIG_RTOL * scale
+    start = v0
+    if prec.lowest < -tol:  # a negative block: a saddle, and its mode is a good start
+        start = prec.lowest_mode()
+    lam, vec, res, its = lowest_eigenpair(op, prec, tol=rtol, v0=start, deadline=deadline)
+    if lam > -tol and res > 10 * rtol * scale:  # not converged: once more, longer, from where it stopped
+        lam, vec, res, its2 = lowest_eigenpair(op, prec, tol=rtol, v0=torch.as_tensor(vec), max_iter=1500,
+                                               deadline=deadline)
+        its += its2
+    lam = min(lam, prec.lowest) if prec.lowest < -tol else lam
+    converged = res <= 10 * rtol * scale
+    how = (f"LOBPCG on Hessian-vector products, block-preconditioned ({its} iterations, residual "
+           f"{res:.1e}{'' if converged else f' above its target {rtol * scale:.1e}'}, "
+           f"{op.products + prec.products} products)")
+    vec_t = torch.as_tensor(np.asarray(vec).reshape(tuple(q.shape)), dtype=q.dtype, device=q.device)
+    # a Rayleigh quotient below -tol proves a saddle even unconverged; above it, only a converged one proves a minimum
+    stable = False if lam <= -tol else (True if converged else None)
+    return Certificate(min_eigenvalue=float(lam), vector=vec_t, stable=stable, tol=tol, negatives=None,
+                       how=how, residual=res)
 
 
 class _HVP:

@@ -22,11 +22,54 @@ from .certify import certify as _certify
 from .certify import escape as _escape
 from .hessian import products_per_assembly
 from .lbfgs import _torch_lbfgs
+from .krylov import newton_krylov
+from .memory import peak_rss, reset_peak
 from .newton import newton
+from .registry import Method, get, names, register
 from .result import NonFiniteError, Result, _scene, _stack, _unbatch
 from .scipy_bridge import _scipy, _scipy_batch
 
-METHODS = ("auto", "newton", "lbfgs", "scipy", "batched")
+
+def _batched_one(model, q0, **kw):
+    kw.pop("coordinates", None)
+    kw.pop("memory_limit", None)
+    return _unbatch(batched_lbfgs(model, q0[None], **kw))
+
+
+def _plain(fn):
+    """A method that takes neither ``coordinates`` nor ``memory_limit``."""
+    def solve(model, q0, **kw):
+        kw.pop("coordinates", None)
+        kw.pop("memory_limit", None)
+        return fn(model, q0, **kw)
+    return solve
+
+
+def _scipy_one(model, q0, **kw):
+    kw.pop("memory_limit", None)
+    return _scipy(model, q0, **kw)
+
+
+def _krylov_one(model, q0, **kw):
+    kw.pop("coordinates", None)
+    kw.pop("history_size", None)
+    return newton_krylov(model, q0, **kw)
+
+
+def _newton_one(model, q0, **kw):
+    kw.pop("coordinates", None)
+    return newton(model, q0, **kw)
+
+
+register(Method("newton", _newton_one, "damped (Levenberg-Marquardt) Newton on the assembled sparse Hessian, "
+                "factored directly", ("memory_limit",)))
+register(Method("lbfgs", _plain(_torch_lbfgs), "torch.optim.LBFGS with a strong-Wolfe line search"))
+register(Method("scipy", _scipy_one, "SciPy's L-BFGS-B through the torch bridge", ("coordinates",)))
+register(Method("batched", _batched_one, "the batched L-BFGS (Armijo backtracking), also for one scene"))
+register(Method("newton_krylov", _krylov_one, "trust-region Newton-Krylov: Steihaug CG on Hessian-vector "
+                "products, per-filament block preconditioner; no matrix assembled", ("memory_limit",)))
+
+METHODS = names()
 COORDINATES = ("edges", "joints")
 MAX_ESCAPES = 3
 
@@ -45,14 +88,18 @@ def _number(name, v, *, integer=False, what=None):
 def minimize(model: Model, q0, method: str = "auto", gtol: float = 1e-5, max_iter: int = 10000,
              time_limit: float | None = None, history_size: int = 10, callback: Callable | None = None,
              on_nonfinite: str = "raise", coordinates: str = "edges", certify: bool = True,
-             escape: bool = True, implicit: bool = False) -> Result:
+             escape: bool = True, implicit: bool = False, memory_limit: float | None = None) -> Result:
     """Minimise ``model.energy`` from ``q0``.
 
     Args:
         model: the :class:`Model`.
         q0: (2, F, n) for one scene, or (S, 2, F, n) for a batch.
         method: ``"auto"`` (default: the rules of :func:`auto_plan`, measured
-            in experiments/benchmarks/README.md), ``"newton"`` (damped Newton on
+            in experiments/benchmarks/README.md and docs/solvers.md),
+            ``"newton_krylov"`` (trust-region Newton-Krylov on Hessian-vector
+            products, :mod:`torchbundle.solvers.krylov`: cost per step about
+            linear in the unknowns, for large bundles),
+            ``"newton"`` (damped Newton on
             the exact sparse Hessian, :mod:`torchbundle.solvers.newton`),
             ``"lbfgs"`` (torch.optim.LBFGS with strong Wolfe line search;
             a batch is solved by the batched L-BFGS), ``"scipy"`` (SciPy
@@ -62,7 +109,15 @@ def minimize(model: Model, q0, method: str = "auto", gtol: float = 1e-5, max_ite
         max_iter: iteration limit (per scene).
         time_limit: wall-clock limit in seconds; the best state so far is
             returned, marked not converged. Default: none. For a batch it
-            bounds the whole batch, not each scene.
+            bounds the whole batch, not each scene. It covers the
+            certificate too: one cut short leaves ``stable`` None and the
+            status ``converged_uncertified``.
+        memory_limit: resident bytes the process may reach (``newton_krylov``
+            and ``auto`` on large scenes): the solve stops, not converged,
+            with a message naming the limit, before the system would kill
+            it. Default: what the process holds plus 90% of the machine's
+            available memory; ``0`` for none. ``res.peak_memory`` reports the
+            run's peak resident memory (bytes).
         history_size: L-BFGS memory.
         callback: called with an :class:`IterationInfo` after each iteration.
         on_nonfinite: ``"raise"`` raises :class:`NonFiniteError` (carrying the
@@ -126,6 +181,10 @@ def minimize(model: Model, q0, method: str = "auto", gtol: float = 1e-5, max_ite
         raise ValueError(f"coordinates must be one of {COORDINATES}, got {coordinates!r}")
     if coordinates != "edges" and method != "scipy":
         raise ValueError(f"coordinates={coordinates!r} is supported by method='scipy' only, got method={method!r}")
+    if memory_limit is not None:
+        memory_limit = _number("memory_limit", memory_limit, what="a number of bytes or None")
+        if not memory_limit >= 0:
+            raise ValueError(f"memory_limit must be >= 0 bytes (0: none) or None, got {memory_limit!r}")
     for name, flag in (("certify", certify), ("escape", escape), ("implicit", implicit)):
         if not isinstance(flag, (bool, np.bool_)):
             raise TypeError(f"{name} must be True or False, got {flag!r}")
@@ -149,9 +208,10 @@ def minimize(model: Model, q0, method: str = "auto", gtol: float = 1e-5, max_ite
                                          coordinates=coordinates, certify=True, escape=escape))
     kw = dict(gtol=gtol, max_iter=max_iter, time_limit=time_limit, history_size=history_size,
               callback=callback, on_nonfinite=on_nonfinite)
-    opts = dict(certify=certify, escape=escape, coordinates=coordinates)
+    opts = dict(certify=certify, escape=escape, coordinates=coordinates, memory_limit=memory_limit)
+    reset_peak()
     if q0.ndim == 4:
-        return _batch(model, q0, method, kw, opts)
+        return _with_peak(_batch(model, q0, method, kw, opts))
     if method == "batched":
         try:
             res = batched_lbfgs(model, q0[None], **kw)
@@ -159,8 +219,13 @@ def minimize(model: Model, q0, method: str = "auto", gtol: float = 1e-5, max_ite
             if getattr(exc, "result", None) is not None:
                 exc.result = _unbatch(exc.result)  # one scene in, one scene out
             raise
-        return _finish_one(model, _unbatch(res), method, kw, opts, time.perf_counter() - res.wall_time)
-    return _solve_one(model, q0, method, kw, opts)
+        return _with_peak(_finish_one(model, _unbatch(res), method, kw, opts, time.perf_counter() - res.wall_time))
+    return _with_peak(_solve_one(model, q0, method, kw, opts))
+
+
+def _with_peak(res: Result) -> Result:
+    res.peak_memory = peak_rss()
+    return res
 
 
 def _implicit(model, q0, kw) -> Result:
@@ -177,84 +242,30 @@ def _implicit(model, q0, kw) -> Result:
 
 
 # -- auto -------------------------------------------------------------------
-# Measured in experiments/benchmarks/README.md (section 7, "The solver"):
-# below NEWTON_WORK Hessian-vector products x unknowns per assembly, Newton
-# from the start beats eager L-BFGS to every tolerance; above it, L-BFGS takes
-# the solve to SWITCH_GTOL and Newton finishes (a few quadratic steps), since
-# one assembly costs as much as hundreds of eager L-BFGS iterations. A
-# compiled evaluation is 6-10x cheaper than an eager one, so where the
-# compile costs nothing (its graph is in this process already) L-BFGS goes
-# first above NEWTON_WORK_COMPILED: on the thesis's Cartesian 5 x 5 bundle
-# (216 x 600 = 1.3e5) compiled L-BFGS to 1e-5 took 0.76 s against Newton's
-# 5.8 s; on a single filament of n = 56 (112 x 112 = 1.3e4) Newton took
-# 0.15 s, and L-BFGS stalls on its stiff clamp.
-NEWTON_WORK = 200_000          # products x unknowns of one assembly
-NEWTON_WORK_COMPILED = 50_000  # the same, when a compiled graph of the model is at hand
-SWITCH_GTOL = 1e-5
-
-
-def _compiled_at_hand(model: Model) -> bool:
-    from ..compiling import in_process, is_compiled
-
-    return is_compiled(model) or in_process(model)
+# Measured in docs/solvers.md ("Scale", "When each method is chosen"): a
+# Newton step on the assembled Hessian costs its assembly (colours x 2n
+# products of N numbers) and its factorisation; a Newton-Krylov step costs
+# ~10-50 products and no matrix. On single filaments the assembled Newton is
+# faster up to n ~ 64-128 (n = 64: 0.07 s against 0.08 s; n = 128: 0.33 s
+# against 0.12 s, gtol 1e-8); on every bundle of the thesis Newton-Krylov is
+# (median 2.2x over the 15 thesis scenes against the earlier auto).
+NEWTON_WORK = 50_000  # products x unknowns of one assembly: below it, the assembled Newton
 
 
 def auto_plan(model: Model, gtol: float) -> list[tuple[str, float]]:
-    """The stages ``auto`` runs for one scene of ``model``: ``[(method, gtol), ...]``.
+    """The stages ``auto`` runs for one scene of ``model``: ``[(method, gtol)]``.
 
-    With ``work`` = products x unknowns of one Hessian assembly:
-
-    * ``[("newton", gtol)]`` when ``work <= NEWTON_WORK_COMPILED``, or when
-      ``work <= NEWTON_WORK`` and no compiled graph of the model is at hand
-      (the model is not compiled and its structure was not compiled in this
-      process): single filaments up to n ~ 110 always, and up to n ~ 220
-      and the thesis's Cartesian 5 x 5 bundle when eager;
-    * ``[("lbfgs", max(gtol, SWITCH_GTOL)), ("newton", gtol)]`` otherwise (the
-      Newton stage only when ``gtol < SWITCH_GTOL``, or when L-BFGS stops
-      short). :func:`_auto_model` decides whether that L-BFGS runs compiled.
-    """
+    ``work`` = products x unknowns of one Hessian assembly. ``[("newton", gtol)]``
+    when ``work <= NEWTON_WORK`` (single filaments up to n ~ 110),
+    ``[("newton_krylov", gtol)]`` otherwise: its cost per step grows linearly
+    with the unknowns and it never forms a matrix."""
     one = model if model.batch_size() is None else model.select(0)
     work = products_per_assembly(one) * 2 * one.lattice.num_filaments * one.lattice.n
-    if work <= NEWTON_WORK_COMPILED or (work <= NEWTON_WORK and not _compiled_at_hand(one)):
-        return [("newton", gtol)]
-    return [("lbfgs", max(gtol, SWITCH_GTOL)), ("newton", gtol)]
+    return [("newton", gtol)] if work <= NEWTON_WORK else [("newton_krylov", gtol)]
 
 
-def _auto_model(model: Model, plan) -> tuple[Model, str]:
-    """The model and the L-BFGS method ``auto``'s first stage runs on.
-
-    A compiled evaluation of a bundle is 6-10x faster than an eager one
-    (experiments/benchmarks/README.md), but a cold compile costs minutes on
-    this machine (118-137 s for the thesis bundles, section 7), more than an
-    eager solve of a thesis scene. So ``auto`` compiles (a copy: the
-    caller's model is left as it is) only when it is cheap: the model is
-    compiled already, or its structure and shape were compiled before, in
-    this process or into inductor's on-disk cache
-    (:func:`torchbundle.compiling.is_warm`). A compiled model runs SciPy's
-    L-BFGS-B, whose evaluations take the traced energy-and-gradient graph;
-    an eager one torch's L-BFGS."""
-    from ..compiling import compile as _compile
-    from ..compiling import is_compiled, is_warm
-
-    if plan[0][0] != "lbfgs":
-        return model, plan[0][0]
-    if is_compiled(model):
-        return model, "scipy"
-    if is_warm(model):
-        import copy
-
-        return _compile(copy.deepcopy(model)), "scipy"
-    return model, "lbfgs"
-
-
-def _run(model, q0, method, kw, coordinates) -> Result:
-    if method == "newton":
-        return newton(model, q0, **kw)
-    if method == "scipy":
-        return _scipy(model, q0, coordinates=coordinates, **kw)
-    if method == "batched":
-        return _unbatch(batched_lbfgs(model, q0[None], **kw))
-    return _torch_lbfgs(model, q0, **kw)
+def _run(model, q0, method, kw, opts) -> Result:
+    return get(method).solve(model, q0, coordinates=opts["coordinates"], memory_limit=opts["memory_limit"], **kw)
 
 
 def _remaining(kw, t0):
@@ -263,17 +274,14 @@ def _remaining(kw, t0):
     return max(kw["time_limit"] - (time.perf_counter() - t0), 1e-3)
 
 
-def _run_plan(model, q, plan, kw, opts, t0, stages, auto=False) -> Result:
+def _run_plan(model, q, plan, kw, opts, t0, stages) -> Result:
     res, evals, iters, history = None, 0, 0, []
-    for i, (method, tol) in enumerate(plan):
+    for method, tol in plan:
         if res is not None and bool(res.converged) and float(res.grad_rms) <= tol:
             continue
         if res is not None and "time_limit" in res.message:
             break
-        run_model = model
-        if auto and i == 0:
-            run_model, method = _auto_model(model, plan)
-        r = _run(run_model, q, method, {**kw, "gtol": tol, "time_limit": _remaining(kw, t0)}, opts["coordinates"])
+        r = _run(model, q, method, {**kw, "gtol": tol, "time_limit": _remaining(kw, t0)}, opts)
         stages.append(method)
         evals += r.evaluations
         iters += int(r.iterations)
@@ -287,7 +295,7 @@ def _solve_one(model, q0, method, kw, opts) -> Result:
     t0 = time.perf_counter()
     plan = auto_plan(model, kw["gtol"]) if method == "auto" else [(method, kw["gtol"])]
     stages: list = []
-    res = _run_plan(model, q0, plan, kw, opts, t0, stages, auto=method == "auto")
+    res = _run_plan(model, q0, plan, kw, opts, t0, stages)
     res.stages = stages
     return _finish_one(model, res, method, kw, opts, t0, plan)
 
@@ -296,10 +304,17 @@ def _finish_one(model, res, method, kw, opts, t0, plan=None) -> Result:
     """Certify a one-scene result, escaping saddles (``opts``), and set its method and time."""
     plan = plan or [(method, kw["gtol"])]
     stages = list(res.stages) or [method]
+    deadline = None if kw["time_limit"] is None else t0 + kw["time_limit"]
     if opts["certify"] and bool(res.converged):
         asm = getattr(res, "_assembler", None)
-        cert = _certify(model, res.q, assembler=asm)
+        try:
+            cert = _certify(model, res.q, assembler=asm, preconditioner=getattr(res, "_preconditioner", None),
+                            deadline=deadline)
+        except TimeoutError:
+            return _uncertified(res, stages + ["certify"], method, t0, kw["time_limit"])
         stages.append("certify")
+        if cert.stable is None:
+            return _uncertified(res, stages, method, t0, None, cert.how)
         escapes = 0
         while not cert.stable and opts["escape"] and escapes < MAX_ESCAPES:
             if kw["time_limit"] is not None and time.perf_counter() - t0 > kw["time_limit"]:
@@ -310,15 +325,21 @@ def _finish_one(model, res, method, kw, opts, t0, plan=None) -> Result:
             escapes += 1
             stages.append("escape")
             sub: list = []
-            r = _run_plan(model, q1, plan, kw, opts, t0, sub, auto=method == "auto")
+            r = _run_plan(model, q1, plan, kw, opts, t0, sub)
             stages += sub
             r.evaluations += res.evaluations
             r.iterations = r.iterations + res.iterations
             res = r
             if not bool(res.converged):
                 break
-            cert = _certify(model, res.q, assembler=getattr(res, "_assembler", asm), v0=cert.vector)
+            try:
+                cert = _certify(model, res.q, assembler=getattr(res, "_assembler", asm), v0=cert.vector,
+                                preconditioner=getattr(res, "_preconditioner", None), deadline=deadline)
+            except TimeoutError:
+                return _uncertified(res, stages + ["certify"], method, t0, kw["time_limit"])
             stages.append("certify")
+            if cert.stable is None:
+                return _uncertified(res, stages, method, t0, None, cert.how)
         if bool(res.converged):
             res.min_eigenvalue = torch.tensor(cert.min_eigenvalue, dtype=torch.float64)
             res.stable = torch.tensor(bool(cert.stable))
@@ -331,6 +352,19 @@ def _finish_one(model, res, method, kw, opts, t0, plan=None) -> Result:
             res.stable = torch.tensor(False)
     elif opts["certify"]:
         res.stable = torch.tensor(False)
+    res.stages = stages
+    res.method = method
+    res.wall_time = time.perf_counter() - t0
+    return res
+
+
+def _uncertified(res, stages, method, t0, time_limit, how=None) -> Result:
+    """A converged solve whose certificate the time limit cut short, or that could not decide:
+    ``stable`` None, status ``converged_uncertified``, and the message says why."""
+    res.stable = None
+    res.min_eigenvalue = None
+    res.message += (f"; not certified: time_limit={time_limit}s reached during the certificate" if how is None
+                    else f"; not certified: {how}")
     res.stages = stages
     res.method = method
     res.wall_time = time.perf_counter() - t0

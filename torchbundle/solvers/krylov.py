@@ -34,8 +34,8 @@ from typing import Callable
 import torch
 
 from ._track import _attach_partial, _Converged, _finish, _Tracker
-from .memory import MemoryGuard, MemoryLimitError
-from .operators import BlockPreconditioner, HessianOperator
+from .memory import MemoryGuard, MemoryLimitError, refuse_if_over
+from .operators import GRAPH_ARRAYS, BlockPreconditioner, HessianOperator
 from .result import IterationInfo, grad_rms
 
 
@@ -174,6 +174,16 @@ def step(model, s: KrylovState, *, tracker: _Tracker, max_step: float, max_cg: i
     return s
 
 
+def memory_estimate(model) -> float:
+    """Bytes a Newton-Krylov solve of one scene holds beyond the model: the
+    blocks with their eigenvectors and the lifted congruence's two arrays
+    (``F (2n)^2`` numbers, 8 of them), and a few Hessian graphs and CG
+    vectors (``N`` numbers each). Linear in ``F`` at fixed ``n``."""
+    F, n = model.lattice.num_filaments, model.lattice.n
+    item = torch.finfo(model.dtype).bits // 8
+    return float(item * (8 * F * (2 * n) ** 2 + 4 * GRAPH_ARRAYS * 2 * F * n))
+
+
 def newton_krylov(model, q0, *, gtol: float, max_iter: int, time_limit: float | None, callback: Callable | None,
                   on_nonfinite: str, max_step: float = 0.5, max_cg: int = 500, refresh: int = 10,
                   memory_limit: float | None = None, **_):
@@ -195,18 +205,20 @@ def newton_krylov(model, q0, *, gtol: float, max_iter: int, time_limit: float | 
     rejected_max = 30
 
     def evaluate(x):
-        guard.check()
         e, g = model.energy_and_grad(x)
         return e.detach(), g.detach()
 
     try:
         e, g = evaluate(q0)
         tracker.record(q0, e, g)
+        refuse_if_over(memory_estimate(model), memory_limit, "newton_krylov")
+        guard.check()
         if not (math.isfinite(float(e)) and bool(torch.isfinite(g).all())):
             return _finish(model, tracker, q0, False, 0, t0, "non-finite start", "newton_krylov", history,
                            on_nonfinite)
         s = init(model, q0, deadline=deadline)
         while s.iteration < max_iter:
+            guard.check()
             step(model, s, tracker=tracker, max_step=max_step, max_cg=max_cg, refresh=refresh, deadline=deadline,
                  evaluate=evaluate)
             history.append(tracker.best_e)

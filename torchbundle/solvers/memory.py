@@ -99,3 +99,18 @@ class MemoryGuard:
         if now is not None and now > self.limit:
             raise MemoryLimitError(f"memory_limit: resident memory {now / 2**30:.2f} GiB passed the limit of "
                                    f"{self.limit / 2**30:.2f} GiB; the best state so far is kept")
+
+
+def refuse_if_over(need: float, limit: float | None, what: str) -> None:
+    """Raise :class:`MemoryLimitError` before a solve starts when what it
+    would hold, ``need`` bytes on top of the process's resident memory,
+    passes ``limit`` (``None``: :func:`default_limit`; ``0``: no limit)."""
+    if limit == 0:
+        return
+    limit = default_limit() if limit is None else float(limit)
+    now = rss()
+    if limit is None or now is None:
+        return
+    if now + need > limit:
+        raise MemoryLimitError(f"memory_limit: {what} needs about {need / 2**30:.2f} GiB on top of the "
+                               f"{now / 2**30:.2f} GiB held, over the limit of {limit / 2**30:.2f} GiB; not started")

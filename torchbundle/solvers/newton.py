@@ -26,12 +26,14 @@ import numpy as np
 import torch
 
 from ._track import _attach_partial, _Converged, _finish, _Tracker
-from .hessian import Factor, HessianAssembler
+from .hessian import Factor, HessianAssembler, filament_graph
+from .memory import MemoryLimitError, refuse_if_over
 from .result import IterationInfo, grad_rms
 
 
 def newton(model, q0, *, gtol: float, max_iter: int, time_limit: float | None, callback: Callable | None,
-           on_nonfinite: str, max_step: float = 0.5, assembler: HessianAssembler | None = None, **_):
+           on_nonfinite: str, max_step: float = 0.5, assembler: HessianAssembler | None = None,
+           memory_limit: float | None = None, **_):
     """Minimise one scene of ``model`` from ``q0`` (2, F, n) by damped Newton.
 
     ``max_step``: the largest change of any angle in one step (radians); a
@@ -41,6 +43,14 @@ def newton(model, q0, *, gtol: float, max_iter: int, time_limit: float | None, c
     """
     t0 = time.perf_counter()
     tracker = _Tracker(gtol, time_limit, t0)
+    if assembler is None:
+        try:
+            refuse_if_over(memory_estimate(model), memory_limit, "newton (the assembled Hessian)")
+        except MemoryLimitError as exc:
+            e, g = model.energy_and_grad(q0)
+            tracker.record(q0, e.detach(), g.detach())
+            return _finish(model, tracker, q0, False, 0, t0, f"stopped: {exc}", "newton", [], on_nonfinite,
+                           hit_max_iter=True)
     asm = assembler if assembler is not None else HessianAssembler(model)
     dt, dev = model.dtype, model.device
     shape = tuple(q0.shape)
@@ -134,6 +144,15 @@ def newton(model, q0, *, gtol: float, max_iter: int, time_limit: float | None, c
                   hit_max_iter=it >= max_iter)
     res._assembler = asm
     return res
+
+
+def memory_estimate(model) -> float:
+    """Bytes the assembled Hessian holds at its peak: its ``(2n)^2``-entry
+    blocks for each filament and each neighbour, as index arrays, COO, CSR,
+    the symmetrised copy and the factor's fill (about 12 numbers an entry)."""
+    lat = model.lattice
+    nnz = sum(len(a) + 1 for a in filament_graph(lat)) * (2 * lat.n) ** 2
+    return 12.0 * 8 * nnz
 
 
 def _lowest(H, Hd):

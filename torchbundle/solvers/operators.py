@@ -106,16 +106,32 @@ class HessianOperator:
         return LinearOperator((self.size, self.size), matvec=mv, matmat=mv, rmatvec=mv, dtype=np.float64)
 
 
-def batched_products(model, q: torch.Tensor, V: torch.Tensor, *, memory: int = 4_000_000,
+# A double-backward graph of the energy holds about this many arrays of the
+# state's size per scene of the batch (measured on the thesis bundles: the
+# peak of a batch of P products grows by ~60 N float64 numbers per product).
+GRAPH_ARRAYS = 64
+# Bytes one chunk of batched products may hold. Small on purpose: a batch
+# gains only while its arrays stay in cache (the 5 x 15 bundle: 0.49 s for
+# the blocks in chunks of 16 at n = 12, but 2.2 s in chunks of 1 against
+# 6.2 s in chunks of 16 at n = 48), and a chunk is the granularity at which
+# the time limit is checked.
+PRODUCT_MEMORY = 8 * 2**20
+
+
+def probe_chunk(N: int, itemsize: int, memory: int = PRODUCT_MEMORY) -> int:
+    """How many products one batch may hold within ``memory`` bytes."""
+    return max(1, int(memory) // max(1, GRAPH_ARRAYS * N * itemsize))
+
+
+def batched_products(model, q: torch.Tensor, V: torch.Tensor, *, memory: int = PRODUCT_MEMORY,
                      deadline: float | None = None) -> torch.Tensor:
     """``H(q) v`` for each row of ``V`` (P, 2, F, n), (P, 2, F, n).
 
     The state is repeated along a batch dimension and the energy of the batch
-    differentiated twice; ``memory`` bounds the number of state-sized vectors
-    one chunk holds. With a ``deadline`` (``time.perf_counter()`` value) a
+    differentiated twice; ``memory`` bounds the bytes one chunk's graph holds
+    (:func:`probe_chunk`). With a ``deadline`` (``time.perf_counter()`` value) a
     :class:`TimeoutError` is raised between chunks once it has passed."""
-    N = int(q.numel())
-    chunk = max(1, min(V.shape[0], memory // max(1, N)))
+    chunk = min(V.shape[0], probe_chunk(int(q.numel()), q.element_size(), memory))
     out = []
     with torch.enable_grad():
         for i in range(0, V.shape[0], chunk):
@@ -147,7 +163,7 @@ class BlockPreconditioner:
     of any block (a block below zero means ``H`` is indefinite).
     """
 
-    def __init__(self, model, *, floor: float = 1e-8, memory: int = 4_000_000):
+    def __init__(self, model, *, floor: float = 1e-8, memory: int = PRODUCT_MEMORY):
         lat = model.lattice
         self.model = model
         self.F, self.n = lat.num_filaments, lat.n
@@ -208,8 +224,16 @@ class BlockPreconditioner:
         mag = w.abs()
         top = float(mag.max()) if mag.numel() else 1.0
         self._inv = 1.0 / mag.clamp_min(self.floor * max(top, 1e-300))
-        self._V = V
+        self._V, self._w = V, w
         self.updates += 1
+
+    def lowest_mode(self) -> torch.Tensor:
+        """The eigenvector (2, F, n) of the lowest block eigenvalue, zero outside its filament."""
+        F, n = self.F, self.n
+        f, j = divmod(int(torch.argmin(self._w)), 2 * n)
+        v = torch.zeros((F, 2 * n), dtype=self._V.dtype, device=self._V.device)
+        v[f] = self._V[f, :, j]
+        return v.reshape(F, 2, n).permute(1, 0, 2).contiguous()
 
     def _check(self, q: torch.Tensor, B: torch.Tensor) -> bool:
         """One product with a random vector on the filaments of colour 0 against
@@ -290,7 +314,12 @@ def lowest_eigenpair(op: HessianOperator, prec: BlockPreconditioner | None = Non
         w, V = np.linalg.eigh(0.5 * (H + H.T))
         return float(w[0]), V[:, 0], 0.0, 1
     scale = _scale(op, prec)
-    w, V, hist = lobpcg(A, X, M=M, largest=False, tol=tol * scale, maxiter=max_iter, retResidualNormsHistory=True)
+    import warnings
+
+    with warnings.catch_warnings():  # a residual above tol is reported by the caller, from the returned residual
+        warnings.simplefilter("ignore", UserWarning)
+        w, V, hist = lobpcg(A, X, M=M, largest=False, tol=tol * scale, maxiter=max_iter,
+                            retResidualNormsHistory=True)
     j = int(np.argmin(w))
     v = V[:, j] / np.linalg.norm(V[:, j])
     Av = mv(v)
@@ -349,7 +378,7 @@ def _leaves(model, q):
     return q, tc, torch.cumsum(tc, dim=-1)
 
 
-def lifted_blocks(model, q: torch.Tensor, colour: np.ndarray, *, memory: int = 4_000_000,
+def lifted_blocks(model, q: torch.Tensor, colour: np.ndarray, *, memory: int = PRODUCT_MEMORY,
                   deadline: float | None = None) -> tuple[torch.Tensor, int]:
     """The diagonal angle blocks of the Hessian at ``q``, (F, 2n, 2n) ordered
     (angle, node), from the banded Hessian of :func:`lifted_energy`; and the
@@ -372,7 +401,7 @@ def lifted_blocks(model, q: torch.Tensor, colour: np.ndarray, *, memory: int = 4
                 ks = kk[kk % PHASES == j]
                 P[c, a, j, a, fs[:, None], ks[None, :]] = 1.0
     P = P.reshape(-1, LEAVES, F, n)
-    chunk = max(1, min(P.shape[0], memory // max(1, LEAVES * F * n)))
+    chunk = min(P.shape[0], probe_chunk(2 * F * n, q.element_size(), memory))
     out = []
     with torch.enable_grad():
         for i in range(0, P.shape[0], chunk):
@@ -423,7 +452,6 @@ def _tangent_derivatives(q, lam):
     """``T[f, k] = dt_k / d(θ_k, φ_k)`` (3 x 2) and ``D[f, k] = d²(λ_k·t_k)/dq_k²`` (2 x 2), by autograd."""
     from ..geometry import tangent_components
 
-    F, n = q.shape[-2], q.shape[-1]
     with torch.enable_grad():
         qq = q.detach().clone().requires_grad_(True)
         t = tangent_components(qq)  # (3, F, n)

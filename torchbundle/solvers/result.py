@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-STATUSES = ("converged", "not_converged", "saddle")
+STATUSES = ("converged", "not_converged", "saddle", "converged_uncertified")
 
 
 @dataclass
@@ -50,16 +50,20 @@ class Result:
     # What the solve did beyond its method's iterations, in order: a polish,
     # a saddle escape (e.g. ["lbfgs", "newton", "certify", "escape", "newton"]).
     stages: list = field(default_factory=list)
+    # Peak resident memory of the process during the solve, bytes (None where unknown).
+    peak_memory: int | None = None
 
     @property
     def status(self):
-        """``"converged"`` (gradient RMS <= gtol, and a minimum where
-        certified), ``"saddle"`` (converged, but the certificate found a
-        negative Hessian eigenvalue) or ``"not_converged"``; a list of these
-        for a batch."""
+        """``"converged"`` (gradient RMS <= gtol and a certified minimum),
+        ``"saddle"`` (converged, but the certificate found a negative Hessian
+        eigenvalue), ``"converged_uncertified"`` (gradient RMS <= gtol, no
+        certificate: ``certify=False``, or the time limit cut it short) or
+        ``"not_converged"``; a list of these for a batch."""
         conv = self.converged.reshape(-1).tolist()
         stab = [None] * len(conv) if self.stable is None else self.stable.reshape(-1).tolist()
-        out = ["not_converged" if not c else "saddle" if s is False else "converged" for c, s in zip(conv, stab)]
+        out = ["not_converged" if not c else "saddle" if s is False else "converged_uncertified" if s is None
+               else "converged" for c, s in zip(conv, stab)]
         return out if self.converged.ndim else out[0]
 
     # SciPy OptimizeResult names, for users of the bridge.
