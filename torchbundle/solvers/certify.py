@@ -34,10 +34,11 @@ import torch
 from .hessian import Factor, HessianAssembler
 
 
-# Above this many products x unknowns an assembled Hessian (and its sparse
-# factorisation) costs more than the matrix-free certificate; the crossover
-# is measured in docs/solvers.md ("Scale").
-ASSEMBLY_WORK = 2_000_000
+# Above this many products x unknowns an assembled Hessian (and its
+# factorisation) costs more than the matrix-free certificate: fig8_3 at
+# n = 24 (1.9e6) took 7.7 s and 3.4 GB assembled against 2.0 s and 0.4 GB
+# matrix-free (docs/solvers.md, "Scale"). The same line as auto's.
+ASSEMBLY_WORK = 50_000
 EIG_RTOL = 1e-8      # stable: lowest eigenvalue > -EIG_RTOL x the Hessian's scale
 LOBPCG_RTOL = 1e-6   # the matrix-free certificate's residual, relative to the Hessian's scale
 
@@ -121,6 +122,7 @@ def certify_matrix_free(model, q: torch.Tensor, *, preconditioner=None, v0: torc
 
     op = HessianOperator(model, q)
     prec = preconditioner if preconditioner is not None else BlockPreconditioner(model)
+    before = prec.products
     prec.update(q, deadline)  # at this state: the blocks also bound the lowest eigenvalue from above
     scale = float(1.0 / prec._inv.min()) if prec._inv.numel() else 1.0
     tol = EIG_RTOL * scale
@@ -136,7 +138,7 @@ def certify_matrix_free(model, q: torch.Tensor, *, preconditioner=None, v0: torc
     converged = res <= 10 * rtol * scale
     how = (f"LOBPCG on Hessian-vector products, block-preconditioned ({its} iterations, residual "
            f"{res:.1e}{'' if converged else f' above its target {rtol * scale:.1e}'}, "
-           f"{op.products + prec.products} products)")
+           f"{op.products + prec.products - before} products)")
     vec_t = torch.as_tensor(np.asarray(vec).reshape(tuple(q.shape)), dtype=q.dtype, device=q.device)
     # a Rayleigh quotient below -tol proves a saddle even unconverged; above it, only a converged one proves a minimum
     stable = False if lam <= -tol else (True if converged else None)

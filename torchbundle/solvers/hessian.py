@@ -84,18 +84,21 @@ class HessianAssembler:
         dense: treat every filament as coupled to every other (``2 F n``
             products), for terms that couple filaments beyond the lattice's
             neighbours. Chosen automatically after a failed check.
-        memory: the number of state-sized vectors one batch of products
-            may hold (it bounds the batch, not the result).
+        memory: the bytes one batch of products may hold
+            (:func:`~.operators.probe_chunk`; it bounds the batch's graph,
+            not the result).
     """
 
-    def __init__(self, model: Model, *, dense: bool = False, memory: int = 2_000_000):
+    def __init__(self, model: Model, *, dense: bool = False, memory: int | None = None):
         if model.batch_size() is not None:
             raise ValueError("HessianAssembler takes a one-scene model; use model.select(s) for scene s")
         self.model = model
         lat = model.lattice
         self.F, self.n = lat.num_filaments, lat.n
         self.N = 2 * self.F * self.n
-        self.memory = int(memory)
+        from .operators import PRODUCT_MEMORY
+
+        self.memory = int(PRODUCT_MEMORY if memory is None else memory)
         self.products = 0
         self.checked = False
         self._build(dense)
@@ -151,7 +154,9 @@ class HessianAssembler:
         vmap machinery."""
         model = self.model
         V = V.to(dtype=q.dtype, device=q.device)
-        chunk = max(1, min(V.shape[0], self.memory // max(1, self.N)))
+        from .operators import probe_chunk
+
+        chunk = min(V.shape[0], probe_chunk(self.N, q.element_size(), self.memory))
         out = []
         with torch.enable_grad():
             for i in range(0, V.shape[0], chunk):

@@ -1,0 +1,168 @@
+"""Issue 21's targets: certified solves whose cost grows linearly in the unknowns.
+
+Each case runs in a fresh process (so its peak memory is its own), with one
+torch thread, the command line's defaults (material=per_length, the joint
+clamp), ``tb.minimize(method=...)`` to ``--gtol`` from ``model.initial_state(seed)``
+with the certificate, and records the wall time (solve and certificate),
+the status, the lowest eigenvalue and the peak resident memory.
+
+(n)    fig8_3 at n = 12, 24, 48, 96, 192;
+(w)    the axisymmetric bundle widened at n = 12 under fig8_3's loads: 5x15,
+       10x30, 20x60 rings x sectors (75, 300, 1,200 filaments), the radius
+       growing with the rings (radius = rings / 5);
+(hex)  a hexagonal fascicle of 18 rings (1,027 filaments, spacing 0.25,
+       radius 4.5, length 2) at n = 24 under an axial load N_x = 0.3 and a
+       radial pinch N_p = 0.05;
+(t)    the 15 thesis scenes at n = 12 to 1e-8: auto (newton_krylov) against
+       --old (the assembled Newton, or L-BFGS then Newton, as auto chose before).
+
+    OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 python experiments/benchmarks/scale.py [--cases n w hex t] \\
+        [--quick] [--method auto]
+
+writes results/scale.json (resumable: a case already there is skipped) and
+results/scale.png (time and peak memory against the unknowns, log-log, with
+the fitted exponents).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import pathlib
+import subprocess
+import sys
+
+HERE = pathlib.Path(__file__).parent
+OUT = HERE / "results" / "scale.json"
+
+ONE = r"""
+import json, sys, time
+import torch
+torch.set_num_threads(1)
+t_import = time.perf_counter()
+import torchbundle as tb
+from hydra import compose, initialize_config_dir
+from torchbundle.app import cli
+spec = json.loads(sys.argv[1])
+t0 = time.perf_counter()
+with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
+    cfg = compose(config_name="config", overrides=spec["overrides"] + ["render=off"])
+model = cli.build_model(cfg)
+t_build = time.perf_counter() - t0
+q0 = model.initial_state(int(cfg.seed), float(cfg.solver.amplitude))
+t = time.perf_counter()
+res = tb.minimize(model, q0, method=spec["method"], gtol=spec["gtol"], max_iter=100000,
+                  time_limit=spec.get("time_limit"), on_nonfinite="return")
+wall = time.perf_counter() - t
+print(json.dumps(dict(N=int(q0.numel()), F=model.lattice.num_filaments, n=model.lattice.n, wall_s=wall,
+                      build_s=t_build, import_s=t0 - t_import, status=res.status, stages=res.stages,
+                      energy=float(res.energy), grad_rms=float(res.grad_rms), iterations=int(res.iterations),
+                      min_eigenvalue=None if res.min_eigenvalue is None else float(res.min_eigenvalue),
+                      peak_memory_gb=None if res.peak_memory is None else res.peak_memory / 2**30,
+                      message=res.message, stats=getattr(res, "stats", {}))))
+"""
+
+
+def cases(which, quick, method, old):
+    out = []
+    if "n" in which:
+        for n in ([12, 24] if quick else [12, 24, 48, 96, 192]):
+            out.append((f"n/fig8_3/n={n}", ["experiment=thesis/fig8_3_torsional", f"lattice.n={n}"], method))
+    if "w" in which:
+        for rings, sectors in ([(5, 15)] if quick else [(5, 15), (10, 30), (20, 60)]):
+            out.append((f"w/axisymmetric/{rings}x{sectors}",
+                        ["experiment=thesis/fig8_3_torsional", f"lattice.l={rings}", f"lattice.m={sectors}",
+                         f"lattice.radius={rings / 5}"], method))
+    if "hex" in which:
+        rings, n = (6, 12) if quick else (18, 24)
+        out.append((f"hex/{rings}rings/n={n}", ["lattice=hexagonal", f"lattice.rings={rings}", f"lattice.n={n}",
+                                                  "lattice.length=2.0", "loads.nx=0.3", "loads.np=0.05"],
+                    method))
+    if "t" in which:
+        conf = pathlib.Path(__file__).resolve().parents[2] / "torchbundle" / "conf" / "experiment" / "thesis"
+        names = sorted(p.stem for p in conf.glob("*.yaml"))
+        for name in names[:3] if quick else names:
+            for m in (method, old):
+                out.append((f"t/{name}/{m}", [f"experiment=thesis/{name}"], m))
+    return out
+
+
+def run_case(overrides, method, gtol, time_limit=None) -> dict:
+    spec = json.dumps(dict(overrides=overrides, method=method, gtol=gtol, time_limit=time_limit))
+    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    p = subprocess.run([sys.executable, "-c", ONE, spec], capture_output=True, text=True, env=env)
+    if p.returncode != 0:
+        return dict(error=p.stderr[-2000:], returncode=p.returncode)
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def fit(xs, ys) -> float:
+    lx, ly = [math.log(x) for x in xs], [math.log(y) for y in ys]
+    mx, my = sum(lx) / len(lx), sum(ly) / len(ly)
+    return sum((a - mx) * (b - my) for a, b in zip(lx, ly)) / sum((a - mx) ** 2 for a in lx)
+
+
+def plot(rows: dict, path: pathlib.Path) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fits = {}
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for fam, marker in (("n", "o"), ("w", "s"), ("hex", "^")):
+        pts = sorted((r["N"], r["wall_s"], r["peak_memory_gb"], r["status"]) for k, r in rows.items()
+                     if k.startswith(fam + "/") and "N" in r)
+        if not pts:
+            continue
+        N = [p[0] for p in pts]
+        label = {"n": "fig8_3, n = 12..192", "w": "axisymmetric 5x15..20x60, n = 12", "hex": "hexagonal fascicle"}[fam]
+        for ax, j, what in ((axes[0], 1, "time"), (axes[1], 2, "memory")):
+            ys = [p[j] for p in pts]
+            ax.loglog(N, ys, marker=marker, label=label)
+            for x, y, p in zip(N, ys, pts):
+                if p[3] != "converged":
+                    ax.plot([x], [y], marker="x", color="red", ms=10)
+            sel = [(x, y) for x, y in zip(N, ys) if x >= (N[1] if fam == "n" and len(N) > 2 else N[0])]
+            if len({x for x, _ in sel}) > 1:
+                fits[f"{fam}_{what}"] = round(fit(*zip(*sel)), 2)
+    axes[0].set_title("solve + certificate wall time"), axes[0].set_ylabel("s")
+    axes[1].set_title("peak resident memory of the process"), axes[1].set_ylabel("GiB")
+    for ax in axes:
+        ax.set_xlabel("unknowns N"), ax.grid(True, which="both", alpha=0.3), ax.legend(fontsize=8)
+    fig.suptitle("newton_krylov, certified, 1 thread (red x: not a certified minimum); fitted exponents "
+                 + ", ".join(f"{k} {v}" for k, v in fits.items()), fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return fits
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--cases", nargs="+", default=["n", "w", "hex", "t"])
+    ap.add_argument("--method", default="auto")
+    ap.add_argument("--old", default="newton", help="the thesis scenes' comparison method")
+    ap.add_argument("--gtol", type=float, default=1e-7)
+    ap.add_argument("--quick", action="store_true", help="the smallest case of each family (a smoke test)")
+    ap.add_argument("--out", default=str(OUT))
+    args = ap.parse_args()
+    out = pathlib.Path(args.out)
+    rows = json.loads(out.read_text()) if out.exists() else {}
+    for key, overrides, method in cases(args.cases, args.quick, args.method, args.old):
+        if key in rows and "error" not in rows[key]:
+            continue
+        gtol = 1e-8 if key.startswith("t/") else args.gtol
+        rows[key] = dict(run_case(overrides, method, gtol), overrides=overrides, method=method, gtol=gtol)
+        print(key, json.dumps({k: rows[key].get(k) for k in ("N", "wall_s", "status", "peak_memory_gb", "error")}),
+              flush=True)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_suffix(".tmp")
+        tmp.write_text(json.dumps(rows, indent=1))
+        tmp.replace(out)
+    fits = plot(rows, out.with_suffix(".png"))
+    print("exponents", json.dumps(fits))
+
+
+if __name__ == "__main__":
+    main()
