@@ -382,7 +382,8 @@ def solve_scene(cfg, model: Model | None = None, q0: torch.Tensor | None = None,
                     time_limit=None if s.time_limit is None else float(s.time_limit),
                     history_size=int(s.get("history_size", 10)),
                     coordinates=str(_config.plain(s.get("coordinates", "edges"))), callback=callback,
-                    certify=bool(s.get("certify", True)), escape=bool(s.get("escape", True)))
+                    certify=bool(s.get("certify", True)), escape=bool(s.get("escape", True)),
+                    memory_limit=None if s.get("memory_limit") is None else float(s.memory_limit) * 2 ** 30)
 
 
 def result_status(result: Result):
@@ -452,6 +453,7 @@ def summary_record(cfg, model: Model, result: Result, chash: str | None = None) 
         "iterations": _plain(result.iterations),
         "evaluations": int(result.evaluations),
         "wall_time": float(result.wall_time),
+        "peak_memory_gb": None if getattr(result, "peak_memory", None) is None else result.peak_memory / 2 ** 30,
         "message": result.message,
         "method": result.method,
         "stages": list(getattr(result, "stages", []) or []),  # what ran: e.g. lbfgs, newton, certify, escape
@@ -594,6 +596,7 @@ def validate(cfg) -> Model | None:
     _positive(s, "amplitude", strict=False)
     _positive(s, "log_every", int, low=1, strict=False)
     _positive(s, "log_seconds")
+    _positive(s, "memory_limit", allow_none=True, strict=False)
     coords = str(_config.plain(s.get("coordinates", "edges")))
     if coords != "edges" and method != "scipy":
         raise ConfigError("solver.coordinates", f"{coords} is supported by solver.method=scipy only, "

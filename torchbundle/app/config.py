@@ -29,6 +29,9 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 
+from ..solvers.registry import names as _solver_names  # noqa: E402
+
+
 class _Choice(str, enum.Enum):
     """A fixed set of string values; formats as its value (``f"{m}"`` is ``lbfgs``)."""
 
@@ -38,12 +41,8 @@ class _Choice(str, enum.Enum):
     __format__ = str.__format__
 
 
-class SolverMethod(_Choice):
-    auto = "auto"
-    newton = "newton"
-    lbfgs = "lbfgs"
-    scipy = "scipy"
-    batched = "batched"
+# The library's method table (torchbundle/solvers/registry.py) is the one list of methods.
+SolverMethod = _Choice("SolverMethod", [(m, m) for m in _solver_names()])
 
 
 class Coordinates(_Choice):
@@ -230,6 +229,9 @@ class SolverConfig:
     log_every: int = 1000
     log_seconds: float = 5.0
     certify: bool = True  # min_eigenvalue and stable in summary.json (docs/solvers.md)
+    # GiB of resident memory the run may reach; null: what it holds plus 90% of the machine's
+    # available memory; 0: none. A solve past it stops with status not_converged and says so.
+    memory_limit: Optional[float] = None
     escape: bool = True  # a saddle is pushed along its negative mode and solved again
     # tb.compile the model before the solve: the first scene of a structure pays
     # the compile (about a minute cold, ~13 s from inductor's disk cache), later

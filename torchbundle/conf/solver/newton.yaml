@@ -1,4 +1,4 @@
-# Second-order Newton-Krylov on exact Hessian-vector products (torchbundle.minimize(method="newton")).
+# Damped Newton on the assembled sparse Hessian (torchbundle.minimize(method="newton")): single filaments.
 method: newton
 gtol: 1.0e-5
 max_iter: 10000
