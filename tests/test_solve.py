@@ -173,7 +173,7 @@ def test_joint_coordinates_are_a_change_of_variables_with_its_adjoint_gradient()
 def test_joint_coordinates_reach_the_same_elastica_in_fewer_evaluations():
     """Bending is diagonal in the joint turns, so the pinned column at 1.1·P_cr
     takes far fewer L-BFGS evaluations (benchmarks: ~130 against ~320 at
-    n = 64), to the same minimum and the same convergence test. At gtol 1e-7
+    n = 64; here, the energy reached in 100 iterations), to the same minimum and the same convergence test. At gtol 1e-7
     SciPy's line search stops first in joint coordinates (seed 0), so this
     also checks that such a stop finishes in the edge angles."""
     model = rod(64, 1.1 * P_EULER, tb.Pinned(1e3))
@@ -189,7 +189,14 @@ def test_joint_coordinates_reach_the_same_elastica_in_fewer_evaluations():
     # relative to the straight state (the constant N_x L changed L-BFGS's rounding, 1e-6 before)
     assert shortening(model, joints.q) == pytest.approx(shortening(model, edges.q), rel=5e-6)
     assert shortening(model, joints.q) == pytest.approx(elastica_shortening(1.1), rel=0.01)
-    assert joints.evaluations < 0.6 * edges.evaluations, (joints.evaluations, edges.evaluations)
+    # fewer evaluations, counted by an iteration budget: the counts to gtol 1e-7 move with rounding
+    # (1e-9 changes of q0 gave 154-212 in joints, 358-431 in edges; another CPU gave 255 against 404), while
+    # after 100 iterations joints are within 2e-8 of the minimum and edges still 2e-2 above it
+    budget = dict(method="scipy", gtol=1e-12, max_iter=100)
+    gap = {c: tb.minimize(model, q0, coordinates=c, **budget).energy.item() - joints.energy.item()
+           for c in ("edges", "joints")}
+    scale = 1.1 * P_EULER * L
+    assert gap["joints"] < 1e-6 * scale and gap["edges"] > 1e-3 * scale, gap
 
 
 def test_joint_coordinates_for_a_batch_of_loads():

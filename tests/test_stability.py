@@ -5,6 +5,7 @@ the chart's poles, the bundle axis, extreme parameters, random states
 Every bound below was measured on this machine (2-core CPU, torch 2.13.0);
 the measured value is in a comment beside the assertion.
 """
+import itertools
 import math
 import time
 
@@ -529,15 +530,22 @@ def test_time_limit_returns_best_state(method):
     assert res.energy.item() <= min(flat(res.history)) + 1e-12
 
 
-def test_time_limit_bounds_a_whole_scipy_batch():
+def test_time_limit_bounds_a_whole_scipy_batch(monkeypatch):
     """SciPy solves a batch scene by scene; time_limit was each scene's, so
-    S = 3 with 5 s ran 16 s (issue 16 item 12). It bounds the batch now
-    (measured 1.1 s for 1 s), and each scene's reason names the caller's limit."""
+    S = 3 with 5 s ran 16 s (issue 16 item 12). It bounds the batch now, and
+    each scene's reason names the caller's limit. The solvers read a fake
+    clock that advances 0.01 s per reading, so the test counts clock readings,
+    not the machine's speed or load (issue 23 item 12): with a limit per scene
+    the three scenes would read 3 s and more."""
+    readings = itertools.count()
+    monkeypatch.setattr(time, "perf_counter", lambda: 0.01 * next(readings))
     loads = torch.tensor([1.2, 1.3, 1.4], dtype=F64) * P_EULER
     model = rod(64, loads)
-    t = time.perf_counter()
     res = tb.minimize(model, model.initial_state([0, 1, 2]), method="scipy", gtol=1e-300, time_limit=1.0)
-    assert time.perf_counter() - t < 2.5  # per scene it would be 3 s and more
+    elapsed = 0.01 * next(readings)
+    monkeypatch.undo()
+    assert 1.0 <= elapsed < 2.0, elapsed
+    assert int(res.iterations[0]) > 10 and (res.iterations[1:] <= 1).all(), res.iterations
     assert not res.converged.any()
     assert res.reasons == ["reached time_limit=1.0s (for the whole batch)"] * 3, res.reasons
     assert_clean_outcome(res, model)
