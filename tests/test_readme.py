@@ -17,8 +17,12 @@ gains one). What runs, and what is substituted:
   without solving. The slow test runs the command in an empty folder with
   :data:`SMALL` appended (a small bundle, a loose gtol; the render stays
   on), and checks that the files the README lists are written.
-* Python blocks: the fast test compiles them; the slow test runs each in
-  a fresh interpreter, as written (they are sized to run in seconds).
+* Python blocks: the fast tests compile them and run each in a fresh
+  interpreter, as written (they are sized to run in seconds). A block that
+  prints says what it prints in the paragraph after it, as backquoted
+  ``name: value`` lines; each must be a line of its output, numbers to the
+  digits shown (two units of the last digit, for another platform's
+  rounding).
 """
 from __future__ import annotations
 
@@ -45,6 +49,30 @@ def blocks(kind: str) -> list[str]:
     langs = ("bash", "sh") if kind == "shell" else ("python",)
     return [m.group(2) for m in re.finditer(r"^```(\w+)\n(.*?)^```", README.read_text(), re.S | re.M)
             if m.group(1) in langs]
+
+
+NUMBER = re.compile(r"[-+]?\d+\.\d+(?:e[-+]?\d+)?")
+
+
+def claimed_output(index: int) -> list[str]:
+    """The ``name: value`` spans of the paragraph after python block ``index``:
+    the lines the README says the block prints."""
+    fences = list(re.finditer(r"^```python\n.*?^```\n", README.read_text(), re.S | re.M))
+    after = README.read_text()[fences[index].end():].lstrip("\n").split("\n\n")[0]
+    return re.findall(r"`([^`]*: [^`]*)`", after)
+
+
+def same_output(printed: str, claimed: str) -> bool:
+    """``printed`` is the ``claimed`` line: equal words and integers, and each
+    decimal within two units of the claimed number's last digit."""
+    if NUMBER.sub("#", printed.strip()) != NUMBER.sub("#", claimed.strip()):
+        return False
+    for p, c in zip(NUMBER.findall(printed), NUMBER.findall(claimed)):
+        mantissa, _, exponent = c.lower().partition("e")
+        unit = 10.0 ** (int(exponent or 0) - len(mantissa.split(".")[1]))
+        if abs(float(p) - float(c)) > 2 * unit:
+            return False
+    return True
 
 
 def shell_commands() -> list[list[str]]:
@@ -161,11 +189,25 @@ def test_pytest_command_collects():
     assert done.returncode == 0 and "collected" in done.stdout, done.stdout[-2000:]
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("index", range(len(blocks("python"))))
-def test_python_blocks_run(index, tmp_path):
+def test_python_blocks_print_what_the_readme_says(index, tmp_path):
     script = tmp_path / "block.py"
     script.write_text(blocks("python")[index])
     done = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=ENV, capture_output=True, text=True,
                           timeout=900)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    claims, printed = claimed_output(index), done.stdout.splitlines()
+    assert claims or not printed, f"block {index} prints, but the README does not say what:\n{done.stdout}"
+    wrong = [c for c in claims if not any(same_output(p, c) for p in printed)]
+    assert not wrong, f"the README claims {wrong}; the block printed:\n{done.stdout}"
+
+
+@pytest.mark.parametrize("printed, claimed, same", [
+    ("tube energy: 0.001378", "tube energy: 0.001377", True),
+    ("tube energy: 0.000000", "tube energy: 0.001377", False),  # the stale claim of issue 23 item 13
+    ("converged: True iterations: 3", "converged: True iterations: 5", False),
+    ("largest radius: 1.0155", "largest radius: 1.0033", False),
+    ("largest radius: 1.0034", "largest radius: 1.0033", True),
+])
+def test_same_output_reads_numbers_to_the_digits_shown(printed, claimed, same):
+    assert same_output(printed, claimed) is same
