@@ -170,6 +170,35 @@ def test_assert_batched_equals_loop_catches_a_misused_coefficient():
         tbt.assert_batched_equals_loop(IgnoresSceneCoefficient(2.0))
 
 
+class Tube(tb.EnergyTerm):
+    """The README's tube term, written as before ``nonnegative`` was a keyword."""
+
+    name = "tube"
+
+    def __init__(self, c=1.0, **keywords):
+        super().__init__()
+        self.coefficient("c", c, **keywords)
+
+    def energy(self, geom):
+        return self.c * (geom.q ** 2).sum((-1, -2, -3))
+
+
+@pytest.mark.parametrize("keywords, match", [
+    ({}, r"^Tube\.c: coefficient\('c', \.\.\.\) needs nonnegative=True \(a stiffness or penalty, which must not "
+         r"be negative\) or nonnegative=False \(a load, of either sign\), got None$"),
+    (dict(nonnegative="yes"), r"needs nonnegative=True .* got 'yes'$"),
+])
+def test_coefficient_without_nonnegative_says_what_to_add(keywords, match):
+    with pytest.raises(TypeError, match=match):
+        Tube(1.0, **keywords)
+
+
+def test_coefficient_nonnegative_is_checked_when_given():
+    assert Tube(-1.0, nonnegative=False).c.item() == -1.0
+    with pytest.raises(ValueError, match="Tube.c"):
+        Tube(-1.0, nonnegative=True)
+
+
 def test_wrong_energy_shape_is_reported():
     with pytest.raises(AssertionError, match=r"term WrongShape \(name 'wrong_shape'\): energy\(geom\) must return one "
                                              r"value per scene, shape \(2,\) .* got shape \(2, 2, 2\)"):

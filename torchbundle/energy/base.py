@@ -144,7 +144,7 @@ class EnergyTerm(nn.Module):
             # part of a compiled graph: tb.compile retraces when this changes.
             self.__dict__["settings_version"] = self.__dict__.get("settings_version", 0) + 1
 
-    def coefficient(self, attr: str, value, *, nonnegative: bool, label: str | None = None) -> None:
+    def coefficient(self, attr: str, value, *, nonnegative: bool | None = None, label: str | None = None) -> None:
         """Register a validated coefficient buffer ``self.<attr>``.
 
         ``value``: a number or a tensor of shape ``()`` or ``(S,)`` (one value
@@ -152,8 +152,15 @@ class EnergyTerm(nn.Module):
         ``TypeError`` for a non-number and ``ValueError`` for a non-finite
         value, a tensor of more than one dimension, or (``nonnegative``) a
         negative one, naming ``label`` (default ``"<Class>.<attr>"``).
+        ``nonnegative`` has no default on purpose: a stiffness must say
+        ``True`` (a negative one makes the energy unbounded) and a load
+        ``False``; leaving it out raises a ``TypeError`` that says so.
         """
         label = label or f"{type(self).__name__}.{attr}"
+        if not isinstance(nonnegative, bool):
+            raise TypeError(f"{label}: coefficient({attr!r}, ...) needs nonnegative=True (a stiffness or penalty, "
+                            f"which must not be negative) or nonnegative=False (a load, of either sign), "
+                            f"got {nonnegative!r}")
         self.register_buffer(attr, as_coefficient(label, value, nonnegative))
         self._coefficients.append(attr)
         self.__dict__.setdefault("_coefficient_labels", {})[attr] = label
