@@ -57,6 +57,19 @@ def test_float32_and_to(small_lattice):
     assert e32.item() == pytest.approx(e64.item(), rel=1e-5)
 
 
+def test_models_sharing_a_lattice_keep_their_own_dtype(small_lattice):
+    """Model.to(dtype) converted the caller's lattice in place, so a second
+    model built from it silently changed dtype (issue 23 item 18)."""
+    other = full_model(small_lattice)
+    q = other.initial_state(3)
+    e64 = other.energy(q)
+    full_model(small_lattice).to(torch.float32)
+    tb.Model(small_lattice, [tb.Bending(1, 10)], dtype=torch.float32)
+    assert small_lattice.base.dtype == torch.float64
+    assert other.lattice.base.dtype == other.lattice.axis.dtype == torch.float64
+    assert other.energy(q).dtype == torch.float64 and other.energy(q).item() == e64.item()
+
+
 def test_initial_state_is_seeded():
     model = full_model(tb.CartesianLattice(2, 2, 4, 1.0))
     assert torch.equal(model.initial_state(5), model.initial_state(5))

@@ -76,6 +76,9 @@ class Model(nn.Module):
     names the term.
     A coefficient that overflows ``dtype`` (1e39 in float32) is a
     ``ValueError`` naming the term and the coefficient.
+
+    The model holds a copy of ``lattice`` in ``dtype``: models built from one
+    lattice, and the caller's lattice, keep their own dtype under ``.to``.
     """
 
     def __init__(self, lattice: Lattice, terms: Sequence[EnergyTerm] = (), boundary=None, *,
@@ -115,7 +118,9 @@ class Model(nn.Module):
                           if not t.is_zero() or (needs_bending and isinstance(t, Bending))]
         _check_coefficients_fit(everything, dtype)
         self.scaling = check_scaling(scaling)
-        self.lattice = lattice.to(dtype)
+        # a copy: nn.Module.to converts in place, and a lattice shared with another model (or
+        # converted later by this one's .to) would change that model's dtype silently
+        self.lattice = copy.deepcopy(lattice).to(dtype)
         for t in everything:
             t.set_scaling(self.scaling)
             t.to(dtype)
