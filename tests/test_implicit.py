@@ -177,6 +177,19 @@ def test_saddle_is_refused():
         implicit.HessianSolver(model, q, method="cg", certify=False)  # a filament's block is indefinite
 
 
+def test_minimize_implicit_refuses_a_flat_direction_naming_the_function_that_projects():
+    """minimize(implicit=True) told the user to "pass nullspace='project'",
+    an argument minimize does not take (issue 23 item 16)."""
+    P = t(1.2 * math.pi ** 2)
+    model = tb.Model(tb.CartesianLattice(1, 1, 8, 1.0), [tb.Bending(1.0, 1.0), tb.AxialLoad(P)], tb.Pinned(1e3))
+    with pytest.raises(tb.NotAMinimumError, match=r"singular.*pass nullspace='project' \(dense only\) to "
+                       r"tb\.implicit\.attach, .*tb\.minimize\(implicit=True\) does not take it: minimize without "
+                       r"implicit=True, then tb\.implicit\.attach\(model, res\.q, nullspace='project'\)$"):
+        tb.minimize(model, model.initial_state(0), method="newton", gtol=1e-10, implicit=True)
+    res = tb.minimize(model, model.initial_state(0), method="newton", gtol=1e-10)  # the advice works
+    assert implicit.attach(model, res.q, nullspace="project").requires_grad
+
+
 @pytest.mark.slow  # 4.6 s on a loaded 2-core machine (load ~7)
 def test_buckled_filament_is_singular_unless_projected():
     # a buckled single filament turns freely about its axis: H is singular there

@@ -263,7 +263,10 @@ class HessianSolver:
                 f"{', '.join(f'{float(tol[s]):.4g}' for s in bad)} of zero): at a critical load, or on a flat "
                 f"direction (a buckled single filament turns freely about its axis), the equilibrium does not "
                 f"move smoothly with the coefficients. For a quantity that does not change along a symmetry's "
-                f"flat direction, pass nullspace='project' (dense only)", lam)
+                f"flat direction, pass nullspace='project' (dense only) to tb.implicit.attach, "
+                f"tb.implicit.jacobian or tb.implicit.HessianSolver; tb.minimize(implicit=True) does not take "
+                f"it: minimize without implicit=True, then tb.implicit.attach(model, res.q, "
+                f"nullspace='project')", lam)
 
     def _colours(self) -> torch.Tensor:
         """A distance-1 colouring of the filaments (lattice neighbours differ):
