@@ -66,7 +66,28 @@ BAD = [
     ("bc.clamp=glue", "bc.clamp: Invalid value 'glue', expected one of [penalty, joint]"),
     ("lattice=round", "lattice=round: no such lattice"),
     ("experiment=nope", "experiment=nope: no such experiment"),
+    # issue 23 item 14: each failed only after the solve, or said nothing
+    ("render.cmap=notacmap", "render.cmap: must be a matplotlib colormap name (e.g. viridis, magma, coolwarm; "
+                             "a name ending in _r reverses it), got 'notacmap'"),
+    ("render.cmap=magma_r", None),
+    ("material=nope", "material=nope: no such material\n  available: per_length, thesis_per_node"),
+    ("seed=-1", "seed: must be an integer in [0, 2**64) (every run is seeded; -1 does not mean a random seed), "
+                "got -1"),
 ]
+
+#: Measured cross-sections (lattice=triangulated) the start-up checks refuse: the CSV's text, and the
+#: one line that follows "torchbundle: error: lattice.points_file: <path>".
+BAD_POINTS = {
+    "collinear": ("y,z\n0,0\n1,1\n2,2\n3,3\n", ": points cannot be triangulated (collinear or degenerate): all 4 "
+                  "filaments lie on one line, and a triangulated lattice needs a two-dimensional cross-section"),
+    "near_duplicate": ("y,z\n0,0\n1,0\n0,1\n1,1\n0.5,0.5\n0.5,0.500000001\n",
+                       ": points: filaments 4 and 5 (counting from 0), at (y, z) = (0.5, 0.5) and (0.5, 0.5), are "
+                       "1e-09 apart, less than 0.001 of the median neighbour spacing 0.707; merge or move them"),
+    "header": ("z,y\n0,0\n1,0\n0,1\n", " line 1: the header 'z,y' is not 'y,z' or 'y,z,stiff' (the columns are "
+               "read in that order)"),
+    "header_x": ("# measured\nx,y,stiff\n0,0,1\n1,0,1\n0,1,1\n", " line 2: the header 'x,y,stiff' is not 'y,z' or "
+                 "'y,z,stiff' (the columns are read in that order)"),
+}
 
 
 @pytest.mark.parametrize("overrides, message", [
@@ -97,6 +118,20 @@ def test_bad_value_stops_before_any_folder(override, message, monkeypatch, tmp_p
     assert message in err, err
     assert "Traceback" not in err
     assert list(tmp_path.iterdir()) == []  # no outputs/, no .hydra, no log
+
+
+@pytest.mark.parametrize("case", BAD_POINTS)
+def test_bad_cross_section_stops_before_any_folder(case, monkeypatch, tmp_path, capsys):
+    text, message = BAD_POINTS[case]
+    csv = tmp_path / "points.csv"
+    csv.write_text(text)
+    run = tmp_path / "run"
+    run.mkdir()
+    status = precheck(monkeypatch, run, "lattice=triangulated", f"lattice.points_file={csv}", "lattice.n=4")
+    err = capsys.readouterr().err
+    assert status == 2, err
+    assert err == f"torchbundle: error: lattice.points_file: {csv}{message}\n", err
+    assert list(run.iterdir()) == []
 
 
 def test_wrong_experiment_lists_the_nested_experiments(monkeypatch, tmp_path, capsys):

@@ -74,7 +74,10 @@ def test_bad_lattice_arguments(make, match):
     (np.zeros(6), {}, "points must have shape"),
     (np.array([[0, 0], [1, 0.0]]), {}, "needs at least 3 filaments, got 2"),
     (np.array([[0, 0], [1, 0], [0, 1], [0, 0.0]]), {}, "two filaments share the same"),
-    (np.array([[0, 0], [1, 0], [2, 0.0]]), {}, "cannot be triangulated \\(collinear or degenerate\\)"),
+    (np.array([[0, 0], [1, 0], [2, 0.0]]), {}, "cannot be triangulated \\(collinear or degenerate\\): all 3 "
+                                               "filaments lie on one line"),
+    (np.array([[0, 0], [1, 0], [0, 1], [1e-4, 1.0]]), {}, r"filaments 2 and 3 \(counting from 0\), at \(y, z\) = "
+     r"\(0, 1\) and \(0\.0001, 1\), are 0\.0001 apart, less than 0\.001 of the median neighbour spacing 1"),
     (np.array([[0, 0], [1, 0], [0, np.nan]]), {}, "points must be finite"),
     (np.array([[0, 0], [1, 0], [0, 1.0]]), dict(stiff=[True, False]), r"stiff must be a boolean mask of shape \(3,\)"),
 ])

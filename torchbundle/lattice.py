@@ -204,10 +204,12 @@ class TriangulatedLattice(Lattice):
             raise ValueError("points must be finite")
         if len(np.unique(pts, axis=0)) < len(pts):
             raise ValueError("points: two filaments share the same (y, z) position")
+        _check_not_collinear(pts)
         try:
             tri = Delaunay(pts)
-        except QhullError as exc:
-            raise ValueError(f"points cannot be triangulated (collinear or degenerate): {exc}") from None
+        except QhullError as exc:  # Qhull's own text is some 40 lines of advice: its first line only
+            raise ValueError(f"points cannot be triangulated (collinear or degenerate): "
+                             f"{str(exc).strip().splitlines()[0]}") from None
         if len(tri.coplanar):
             raise ValueError("points: some points are duplicates or lie on no triangle")
         simp = tri.simplices.copy()
@@ -224,9 +226,36 @@ class TriangulatedLattice(Lattice):
             stiff_mask = np.asarray(stiff, dtype=bool)
             if stiff_mask.shape != (len(pts),):
                 raise ValueError(f"stiff must be a boolean mask of shape ({len(pts)},), got {stiff_mask.shape}")
+        _check_spacing(pts, pairs)
         base = np.concatenate([np.zeros((len(pts), 1)), pts], axis=1)
         self.points = pts
         self._set(base=base, stiff=stiff_mask, pairs=pairs, cells=simp, cell_size=3, boundary=hull)
+
+
+#: Neighbours closer than this fraction of the median neighbour spacing are refused: their
+#: springs and non-overlap are so stiff against the rest that a solve does not converge
+#: (two points 1e-9 apart ran 10,000 iterations, issue 23 item 14).
+MIN_SPACING = 1e-3
+
+
+def _check_not_collinear(pts: np.ndarray) -> None:
+    """A cross-section must span two dimensions (Qhull's error says so in 40 lines)."""
+    centred = pts - pts.mean(axis=0)
+    sv = np.linalg.svd(centred, compute_uv=False)
+    if not sv[1] > 1e-9 * sv[0]:
+        raise ValueError(f"points cannot be triangulated (collinear or degenerate): all {len(pts)} filaments "
+                         f"lie on one line, and a triangulated lattice needs a two-dimensional cross-section")
+
+
+def _check_spacing(pts: np.ndarray, pairs: np.ndarray) -> None:
+    """No two neighbours much closer than the typical spacing (:data:`MIN_SPACING`)."""
+    d = np.linalg.norm(pts[pairs[:, 0]] - pts[pairs[:, 1]], axis=1)
+    median, i = float(np.median(d)), int(np.argmin(d))
+    if d[i] < MIN_SPACING * median:
+        a, b = (int(v) for v in pairs[i])
+        raise ValueError(f"points: filaments {a} and {b} (counting from 0), at (y, z) = ({pts[a, 0]:.6g}, {pts[a, 1]:.6g}) "
+                         f"and ({pts[b, 0]:.6g}, {pts[b, 1]:.6g}), are {d[i]:.3g} apart, less than {MIN_SPACING:g} of the "
+                         f"median neighbour spacing {median:.3g}; merge or move them")
 
 
 class HexagonalLattice(TriangulatedLattice):

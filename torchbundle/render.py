@@ -234,8 +234,9 @@ def _default_tube_radius(lattice) -> float:
 
 
 def check_options(field: str = "curvature", stiff_opacity: float = 0.3, size=(1800, 760),
-                  tube_radius: float | None = None, **_) -> None:
+                  tube_radius: float | None = None, cmap: str = "viridis", **_) -> None:
     """Validate render options (the ``render`` config group); ValueError names the key."""
+    _check_cmap(cmap)
     if field not in FIELDS:
         raise ValueError(f"render.field must be one of {FIELDS}, got {field!r}")
     if not (0.0 <= float(stiff_opacity) <= 1.0):
@@ -244,6 +245,15 @@ def check_options(field: str = "curvature", stiff_opacity: float = 0.3, size=(18
         raise ValueError(f"render.size must be [width, height] of at least [400, 240] pixels, got {list(size)}")
     if tube_radius is not None and not float(tube_radius) > 0:
         raise ValueError(f"render.tube_radius must be > 0 or null, got {tube_radius}")
+
+
+def _check_cmap(cmap) -> None:
+    """The colour bar is matplotlib's, so the map must be one of its names
+    (a bad one failed only after the solve, in the render)."""
+    colormaps = require("matplotlib", "renders").colormaps
+    if not isinstance(cmap, str) or cmap not in colormaps:
+        raise ValueError(f"render.cmap must be a matplotlib colormap name (e.g. viridis, magma, coolwarm; "
+                         f"a name ending in _r reverses it), got {cmap!r}")
 
 
 def _tubes(points: np.ndarray, values: np.ndarray, which: np.ndarray, radius: float):

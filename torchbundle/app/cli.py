@@ -88,8 +88,9 @@ def resolve_path(p) -> Path:
 def read_points(path) -> tuple[np.ndarray, np.ndarray | None]:
     """(y, z) points (F, 2) and an optional stiff mask (F,) from a CSV file.
 
-    Rows are ``y, z`` or ``y, z, stiff`` (0/1); a header line and ``#``
-    comments are skipped.
+    Rows are ``y, z`` or ``y, z, stiff`` (0/1); ``#`` comments are skipped,
+    and so is a first line ``y,z`` or ``y,z,stiff`` (any other header is an
+    error: ``z,y`` would otherwise be read as ``y,z``).
     """
     path = resolve_path(path)
     if not path.is_file():
@@ -105,7 +106,8 @@ def read_points(path) -> tuple[np.ndarray, np.ndarray | None]:
         except ValueError:
             if rows:
                 raise ValueError(f"lattice.points_file: {path} line {lineno} is not numbers: {line!r}") from None
-            continue  # header
+            _check_header(path, lineno, cells)
+            continue
         if len(vals) not in (2, 3):
             raise ValueError(f"lattice.points_file: {path} line {lineno} has {len(vals)} columns; "
                              f"expected y, z or y, z, stiff")
@@ -120,14 +122,24 @@ def read_points(path) -> tuple[np.ndarray, np.ndarray | None]:
     return arr[:, :2], stiff
 
 
+def _check_header(path, lineno: int, cells: list[str]) -> None:
+    if [c.lower() for c in cells] not in (["y", "z"], ["y", "z", "stiff"]):
+        raise ValueError(f"lattice.points_file: {path} line {lineno}: the header {','.join(cells)!r} is not "
+                         f"'y,z' or 'y,z,stiff' (the columns are read in that order)")
+
+
 def triangulated_lattice(points_file, n: int, length: float) -> TriangulatedLattice:
     """The ``_target_`` of ``lattice=triangulated``: a :class:`TriangulatedLattice`
-    of the points (and stiff mask) in the CSV ``points_file`` (:func:`read_points`)."""
+    of the points (and stiff mask) in the CSV ``points_file`` (:func:`read_points`).
+    A cross-section it refuses (collinear, near-duplicate points) names the file."""
     if points_file is None:
         raise ValueError("points_file: a triangulated lattice needs a CSV of (y, z) points "
                          "(lattice.points_file=path/to/points.csv)")
     pts, stiff = read_points(points_file)
-    return TriangulatedLattice(pts, n, length, stiff=stiff)
+    try:
+        return TriangulatedLattice(pts, n, length, stiff=stiff)
+    except ValueError as exc:
+        raise ValueError(f"lattice.points_file: {resolve_path(points_file)}: {exc}") from None
 
 
 def _raw(node, key):
@@ -165,6 +177,8 @@ def _instantiate(node, path: str, **kwargs):
         if isinstance(cause, (ValueError, TypeError)):
             msg = str(cause)
             arg = msg.split(" ", 1)[0].split(":", 1)[0].split("(", 1)[0]
+            if arg.startswith(f"{path}.") and msg.startswith(f"{arg}: "):  # the message names its key already
+                raise ConfigError(arg, msg[len(arg) + 2:]) from None
             if arg in node:
                 raise ConfigError(_config_key(node, path, arg), msg) from None
             raise ConfigError(path, f"{node.get('_target_')}: {msg}") from None
@@ -574,6 +588,10 @@ def validate(cfg) -> Model | None:
     threads = cfg.get("threads", 1)
     if not is_integer(threads) or threads < 1:
         raise ConfigError("threads", f"must be an integer >= 1, got {threads!r}")
+    seed = cfg.get("seed", 0)
+    if not is_integer(seed) or not 0 <= seed < 2 ** 64:
+        raise ConfigError("seed", f"must be an integer in [0, 2**64) (every run is seeded; -1 does not mean a "
+                                  f"random seed), got {seed!r}")
     _resume_mode(cfg)
     job = cfg.get("job", "solve")
     if job != "solve":

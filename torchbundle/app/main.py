@@ -71,6 +71,11 @@ def _options(group: str) -> list[str]:
     return sorted(p.relative_to(base).with_suffix("").as_posix() for p in base.rglob("*.yaml"))
 
 
+def _groups() -> list[str]:
+    """The packaged config groups (``material`` was missing from a fixed list)."""
+    return sorted(p.name for p in CONF_DIR.iterdir() if p.is_dir() and any(p.rglob("*.yaml")))
+
+
 def _composition_message(exc: Exception, overrides: list[str]) -> list[str]:
     """One or two lines for a Hydra composition error: the key, the cause,
     the allowed values."""
@@ -78,7 +83,7 @@ def _composition_message(exc: Exception, overrides: list[str]) -> list[str]:
 
     text = str(exc)
     if isinstance(exc, MissingConfigException) or "Could not find" in text or "Could not load" in text:
-        for group in ("experiment", "lattice", "bc", "solver", "render"):
+        for group in _groups():
             for o in overrides:
                 key, _, value = o.lstrip("+~").partition("=")
                 if key == group and (f"'{group}/{value}'" in text or f"{group}/{value}" in text):
