@@ -177,6 +177,79 @@ def test_multirun_refuses_outdir(monkeypatch, tmp_path, capsys):
         cli.output_dir(make_cfg(*TINY, f"outdir={tmp_path / 'x'}"))
 
 
+# -- issue 23 item 19: one live run per folder ----------------------------------
+#: A process that holds a folder's lock until its stdin closes; it prints "held" once it holds it.
+HOLDER = """
+import sys
+from torchbundle.app.lock import acquire
+acquire(sys.argv[1])
+print("held", flush=True)
+sys.stdin.read()
+"""
+
+
+@pytest.fixture
+def held_folder(tmp_path):
+    """A folder that another live process holds: (folder, that process)."""
+    folder = tmp_path / "shared"
+    holder = subprocess.Popen([sys.executable, "-c", HOLDER, str(folder)], env=ENV, stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline() == "held\n"
+    yield folder, holder
+    holder.stdin.close()
+    holder.wait(timeout=60)
+
+
+def in_use(folder, pid) -> str:
+    return (f"{folder.resolve()}: another run (pid {pid}) is writing in this folder; wait for it to end, or "
+            f"give this run its own folder (hydra.run.dir=... or outdir=...)")
+
+
+def test_a_run_refuses_a_folder_another_live_run_holds(held_folder):
+    from torchbundle.app.lock import FolderInUse
+
+    folder, holder = held_folder
+    with pytest.raises(FolderInUse) as info:
+        cli.run(make_cfg(*TINY), outdir=folder)
+    assert str(info.value) == in_use(folder, holder.pid)
+    assert sorted(p.name for p in folder.iterdir()) == [".torchbundle.lock"]  # nothing written
+    holder.stdin.close()
+    holder.wait(timeout=60)  # the holder ends: its lock goes with it, the file stays and blocks nothing
+    summary = cli.run(make_cfg(*TINY), outdir=folder)
+    assert summary["status"] == "converged" and (folder / "summary.json").is_file()
+
+
+def test_the_command_line_refuses_a_held_folder_before_hydra_writes(held_folder):
+    folder, holder = held_folder
+    p = subprocess.run([sys.executable, "-m", "torchbundle", *TINY, f"hydra.run.dir={folder}"], cwd=folder.parent,
+                       env=ENV, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 1, p.stderr
+    assert p.stderr == f"torchbundle: error: {in_use(folder, holder.pid)}\n"
+    assert sorted(q.name for q in folder.iterdir()) == [".torchbundle.lock"]  # no .hydra/, no log
+
+
+def test_a_folder_held_by_this_process_is_held_until_its_first_holder_lets_go(tmp_path):
+    from torchbundle.app import lock
+
+    with lock.holding(tmp_path / "a"):
+        with lock.holding(tmp_path / "a"):  # the command line's pre-check, then run: one lock
+            pass
+        assert (tmp_path / "a").resolve() in lock._HELD
+    assert (tmp_path / "a").resolve() not in lock._HELD
+
+
+def test_default_run_folders_of_one_second_differ_by_pid(monkeypatch, tmp_path):
+    """Two runs started in the same second shared outputs/<name>/<date>_<time>/."""
+    monkeypatch.chdir(tmp_path)
+    with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
+        cfg = compose(config_name="config", return_hydra_config=True)
+    from hydra.core.utils import setup_globals
+
+    setup_globals()  # the now: resolver
+    folder = Path(str(cfg.hydra.run.dir))
+    assert folder.parts[:2] == ("outputs", "default") and folder.name.endswith(f"_{os.getpid()}"), folder
+
+
 def test_name_stays_inside_the_output_root(tmp_path):
     for bad in ("../../../x", "..", "a/b", "/abs", "x\x00y", ""):
         with pytest.raises(ValueError, match="name: must be one folder name"):

@@ -38,6 +38,7 @@ from ..io import remove_stale_temporaries, save_solve, write_json
 from ..lattice import Lattice, TriangulatedLattice
 from ..model import Model, _check_coefficients_fit
 from . import config as _config
+from .lock import holding
 
 log = logging.getLogger("torchbundle")
 
@@ -722,38 +723,45 @@ def run(cfg, outdir=None) -> dict:
                      cfg.get("name", "scene"), out)
             done["skipped"] = True
             return done
-    out.mkdir(parents=True, exist_ok=True)
-    removed = remove_stale_temporaries(out)
-    if removed:
-        log.info("removed %d temporary file(s) a killed run left in %s", len(removed), out)
+    with holding(out):  # one live run per folder (FolderInUse names the other)
+        removed = remove_stale_temporaries(out)
+        if removed:
+            log.info("removed %d temporary file(s) a killed run left in %s", len(removed), out)
+        if cfg.get("job", "solve") != "solve":
+            return _run_job(cfg, out, chash)
+        return _solve_and_write(cfg, model, out, chash)
 
-    job = cfg.get("job", "solve")
-    if job != "solve":
-        from hydra.utils import get_method
 
-        fn = get_method(job)
-        t0 = time.perf_counter()
-        (out / "summary.json").unlink(missing_ok=True)  # any summary.json after the job is the job's own
-        record = fn(cfg, out)
-        if not isinstance(record, dict):
-            raise TypeError(f"job {job} must return a dict, got {type(record).__name__}")
-        summary = out / "summary.json"
-        if summary.is_file():  # the job wrote its own (e.g. by write_outputs): keep it, add the returned values
-            import json
+def _run_job(cfg, out: Path, chash: str) -> dict:
+    """``cfg.job`` (a dotted path to ``fn(cfg, outdir) -> dict``) and its summary."""
+    from hydra.utils import get_method
 
-            try:
-                record = {**json.loads(summary.read_text()), **record}
-            except ValueError:
-                pass
-        record = dict(record)
-        record.setdefault("name", cfg.get("name", "scene"))
-        record.setdefault("job", job)
-        record.setdefault("wall_time", time.perf_counter() - t0)
-        record["config_hash"] = chash
-        write_json(summary, record)
-        log.info("job %s done in %.1f s; summary %s", job, record["wall_time"], summary)
-        return record
+    job = cfg.job
+    fn = get_method(job)
+    t0 = time.perf_counter()
+    (out / "summary.json").unlink(missing_ok=True)  # any summary.json after the job is the job's own
+    record = fn(cfg, out)
+    if not isinstance(record, dict):
+        raise TypeError(f"job {job} must return a dict, got {type(record).__name__}")
+    summary = out / "summary.json"
+    if summary.is_file():  # the job wrote its own (e.g. by write_outputs): keep it, add the returned values
+        import json
 
+        try:
+            record = {**json.loads(summary.read_text()), **record}
+        except ValueError:
+            pass
+    record = dict(record)
+    record.setdefault("name", cfg.get("name", "scene"))
+    record.setdefault("job", job)
+    record.setdefault("wall_time", time.perf_counter() - t0)
+    record["config_hash"] = chash
+    write_json(summary, record)
+    log.info("job %s done in %.1f s; summary %s", job, record["wall_time"], summary)
+    return record
+
+
+def _solve_and_write(cfg, model: Model, out: Path, chash: str) -> dict:
     render_cfg = cfg.get("render")
     if render_cfg is not None and render_cfg.enabled:
         from ..render import offscreen_backend

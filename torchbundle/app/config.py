@@ -21,6 +21,7 @@ files under ``torchbundle/conf``: the term catalogue
 from __future__ import annotations
 
 import dataclasses
+import os
 import enum
 from dataclasses import dataclass
 from typing import Any, Dict, List, Optional
@@ -329,14 +330,16 @@ def per_node(value, *, _root_) -> float:
 
 
 def register() -> ConfigStore:
-    """Store :class:`Config` as ``torchbundle_schema`` and the ``tb_dirname``
-    and ``tb_per_node`` resolvers (idempotent)."""
+    """Store :class:`Config` as ``torchbundle_schema`` and the ``tb_dirname``,
+    ``tb_per_node`` and ``tb_pid`` resolvers (idempotent)."""
     from omegaconf import OmegaConf
 
     if not OmegaConf.has_resolver("tb_dirname"):
         OmegaConf.register_new_resolver("tb_dirname", scene_dirname)
     if not OmegaConf.has_resolver("tb_per_node"):
         OmegaConf.register_new_resolver("tb_per_node", per_node)
+    if not OmegaConf.has_resolver("tb_pid"):  # in the run folder's name: two runs of one second differ
+        OmegaConf.register_new_resolver("tb_pid", os.getpid)
     cs = ConfigStore.instance()
     cs.store(name=SCHEMA_NAME, node=Config)
     for kind, node in LATTICE_SCHEMAS.items():

@@ -17,7 +17,9 @@ config is composed with Hydra's compose API (every combination of a
 value prints one or two lines naming the key and what is allowed, with no
 traceback, and exits with status 2, leaving no folder behind. A write that
 fails (a read-only folder, a full disk) prints one line naming the path and
-the cause and exits with status 1. A completed run that did not converge
+the cause and exits with status 1, and so does a run into a folder that
+another live run holds (:mod:`torchbundle.app.lock`). The default folder,
+``outputs/<name>/<date>_<time>_<pid>``, is the run's own. A completed run that did not converge
 exits 0: its status is in ``summary.json`` and its last log line is a
 WARNING.
 
@@ -43,6 +45,7 @@ import hydra
 
 from . import config as _config  # noqa: F401  (registers the schema in the ConfigStore)
 from .cli import CONF_DIR, ConfigError, run
+from .lock import FolderInUse
 
 PROG = "torchbundle"
 #: A sweep of at most this many scenes is checked scene by scene before it starts;
@@ -202,10 +205,27 @@ def _check_all(args, combos) -> int | None:
                 first = (str(exc).splitlines() or [type(exc).__name__])[0]
                 _fail([f"{key}: {first}" if key else f"{type(exc).__name__}: {first}"])
             if not args.multirun:
-                status = _read_only_resume(task, _run_dir(cfg) if not task.get("outdir") else Path(task.outdir))
+                folder = _run_dir(cfg) if not task.get("outdir") else Path(task.outdir)
+                status = _read_only_resume(task, folder)
                 if status is not None:
                     return status
+                _hold(folder)
     return None
+
+
+def _hold(folder: Path | None) -> None:
+    """Lock a single run's folder before Hydra writes its .hydra/ and log
+    there, for the rest of the process (``run`` finds it held)."""
+    from .lock import FolderInUse, acquire
+
+    if folder is None:  # a folder named by the run's time and pid: no other run has it
+        return
+    try:
+        acquire(folder)
+    except FolderInUse as exc:
+        _fail([str(exc)], 1)
+    except OSError:
+        return  # not writable: the run says so, naming the path
 
 
 def _read_only_resume(task, folder: Path | None) -> int | None:
@@ -252,6 +272,8 @@ def _hydra_main(cfg):
         return run(cfg)
     except ConfigError as exc:
         _fail([str(exc)])
+    except FolderInUse as exc:
+        _fail([str(exc)], 1)
     except OSError as exc:
         where = exc.filename or "the output folder"  # the path the write was for
         _fail([f"cannot write {where}: {exc.strerror or exc}"], 1)

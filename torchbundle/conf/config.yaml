@@ -42,7 +42,8 @@ loads:
 
 hydra:
   run:
-    dir: outputs/${name}/${now:%Y-%m-%d_%H-%M-%S}
+    # the pid: two runs started in the same second (a shell loop with &) get two folders
+    dir: outputs/${name}/${now:%Y-%m-%d_%H-%M-%S}_${tb_pid:}
   sweep:
     dir: multirun/${name}/${now:%Y-%m-%d_%H-%M-%S}
     # One folder per scene named by its overrides, so a rerun of the same
