@@ -66,7 +66,28 @@ BAD = [
     ("bc.clamp=glue", "bc.clamp: Invalid value 'glue', expected one of [penalty, joint]"),
     ("lattice=round", "lattice=round: no such lattice"),
     ("experiment=nope", "experiment=nope: no such experiment"),
+    # issue 23 item 14: each failed only after the solve, or said nothing
+    ("render.cmap=notacmap", "render.cmap: must be a matplotlib colormap name (e.g. viridis, magma, coolwarm; "
+                             "a name ending in _r reverses it), got 'notacmap'"),
+    ("render.cmap=magma_r", None),
+    ("material=nope", "material=nope: no such material\n  available: per_length, thesis_per_node"),
+    ("seed=-1", "seed: must be an integer in [0, 2**64) (every run is seeded; -1 does not mean a random seed), "
+                "got -1"),
 ]
+
+#: Measured cross-sections (lattice=triangulated) the start-up checks refuse: the CSV's text, and the
+#: one line that follows "torchbundle: error: lattice.points_file: <path>".
+BAD_POINTS = {
+    "collinear": ("y,z\n0,0\n1,1\n2,2\n3,3\n", ": points cannot be triangulated (collinear or degenerate): all 4 "
+                  "filaments lie on one line, and a triangulated lattice needs a two-dimensional cross-section"),
+    "near_duplicate": ("y,z\n0,0\n1,0\n0,1\n1,1\n0.5,0.5\n0.5,0.500000001\n",
+                       ": points: filaments 4 and 5 (counting from 0), at (y, z) = (0.5, 0.5) and (0.5, 0.5), are "
+                       "1e-09 apart, less than 0.001 of the median neighbour spacing 0.707; merge or move them"),
+    "header": ("z,y\n0,0\n1,0\n0,1\n", " line 1: the header 'z,y' is not 'y,z' or 'y,z,stiff' (the columns are "
+               "read in that order)"),
+    "header_x": ("# measured\nx,y,stiff\n0,0,1\n1,0,1\n0,1,1\n", " line 2: the header 'x,y,stiff' is not 'y,z' or "
+                 "'y,z,stiff' (the columns are read in that order)"),
+}
 
 
 @pytest.mark.parametrize("overrides, message", [
@@ -97,6 +118,20 @@ def test_bad_value_stops_before_any_folder(override, message, monkeypatch, tmp_p
     assert message in err, err
     assert "Traceback" not in err
     assert list(tmp_path.iterdir()) == []  # no outputs/, no .hydra, no log
+
+
+@pytest.mark.parametrize("case", BAD_POINTS)
+def test_bad_cross_section_stops_before_any_folder(case, monkeypatch, tmp_path, capsys):
+    text, message = BAD_POINTS[case]
+    csv = tmp_path / "points.csv"
+    csv.write_text(text)
+    run = tmp_path / "run"
+    run.mkdir()
+    status = precheck(monkeypatch, run, "lattice=triangulated", f"lattice.points_file={csv}", "lattice.n=4")
+    err = capsys.readouterr().err
+    assert status == 2, err
+    assert err == f"torchbundle: error: lattice.points_file: {csv}{message}\n", err
+    assert list(run.iterdir()) == []
 
 
 def test_wrong_experiment_lists_the_nested_experiments(monkeypatch, tmp_path, capsys):
@@ -140,6 +175,79 @@ def test_multirun_refuses_outdir(monkeypatch, tmp_path, capsys):
     monkeypatch.setattr(HydraConfig, "get", staticmethod(lambda: _H()))
     with pytest.raises(ValueError, match="outdir: a multirun puts each scene"):
         cli.output_dir(make_cfg(*TINY, f"outdir={tmp_path / 'x'}"))
+
+
+# -- issue 23 item 19: one live run per folder ----------------------------------
+#: A process that holds a folder's lock until its stdin closes; it prints "held" once it holds it.
+HOLDER = """
+import sys
+from torchbundle.app.lock import acquire
+acquire(sys.argv[1])
+print("held", flush=True)
+sys.stdin.read()
+"""
+
+
+@pytest.fixture
+def held_folder(tmp_path):
+    """A folder that another live process holds: (folder, that process)."""
+    folder = tmp_path / "shared"
+    holder = subprocess.Popen([sys.executable, "-c", HOLDER, str(folder)], env=ENV, stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline() == "held\n"
+    yield folder, holder
+    holder.stdin.close()
+    holder.wait(timeout=60)
+
+
+def in_use(folder, pid) -> str:
+    return (f"{folder.resolve()}: another run (pid {pid}) is writing in this folder; wait for it to end, or "
+            f"give this run its own folder (hydra.run.dir=... or outdir=...)")
+
+
+def test_a_run_refuses_a_folder_another_live_run_holds(held_folder):
+    from torchbundle.app.lock import FolderInUse
+
+    folder, holder = held_folder
+    with pytest.raises(FolderInUse) as info:
+        cli.run(make_cfg(*TINY), outdir=folder)
+    assert str(info.value) == in_use(folder, holder.pid)
+    assert sorted(p.name for p in folder.iterdir()) == [".torchbundle.lock"]  # nothing written
+    holder.stdin.close()
+    holder.wait(timeout=60)  # the holder ends: its lock goes with it, the file stays and blocks nothing
+    summary = cli.run(make_cfg(*TINY), outdir=folder)
+    assert summary["status"] == "converged" and (folder / "summary.json").is_file()
+
+
+def test_the_command_line_refuses_a_held_folder_before_hydra_writes(held_folder):
+    folder, holder = held_folder
+    p = subprocess.run([sys.executable, "-m", "torchbundle", *TINY, f"hydra.run.dir={folder}"], cwd=folder.parent,
+                       env=ENV, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 1, p.stderr
+    assert p.stderr == f"torchbundle: error: {in_use(folder, holder.pid)}\n"
+    assert sorted(q.name for q in folder.iterdir()) == [".torchbundle.lock"]  # no .hydra/, no log
+
+
+def test_a_folder_held_by_this_process_is_held_until_its_first_holder_lets_go(tmp_path):
+    from torchbundle.app import lock
+
+    with lock.holding(tmp_path / "a"):
+        with lock.holding(tmp_path / "a"):  # the command line's pre-check, then run: one lock
+            pass
+        assert (tmp_path / "a").resolve() in lock._HELD
+    assert (tmp_path / "a").resolve() not in lock._HELD
+
+
+def test_default_run_folders_of_one_second_differ_by_pid(monkeypatch, tmp_path):
+    """Two runs started in the same second shared outputs/<name>/<date>_<time>/."""
+    monkeypatch.chdir(tmp_path)
+    with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
+        cfg = compose(config_name="config", return_hydra_config=True)
+    from hydra.core.utils import setup_globals
+
+    setup_globals()  # the now: resolver
+    folder = Path(str(cfg.hydra.run.dir))
+    assert folder.parts[:2] == ("outputs", "default") and folder.name.endswith(f"_{os.getpid()}"), folder
 
 
 def test_name_stays_inside_the_output_root(tmp_path):

@@ -38,6 +38,7 @@ from ..io import remove_stale_temporaries, save_solve, write_json
 from ..lattice import Lattice, TriangulatedLattice
 from ..model import Model, _check_coefficients_fit
 from . import config as _config
+from .lock import holding
 
 log = logging.getLogger("torchbundle")
 
@@ -88,8 +89,9 @@ def resolve_path(p) -> Path:
 def read_points(path) -> tuple[np.ndarray, np.ndarray | None]:
     """(y, z) points (F, 2) and an optional stiff mask (F,) from a CSV file.
 
-    Rows are ``y, z`` or ``y, z, stiff`` (0/1); a header line and ``#``
-    comments are skipped.
+    Rows are ``y, z`` or ``y, z, stiff`` (0/1); ``#`` comments are skipped,
+    and so is a first line ``y,z`` or ``y,z,stiff`` (any other header is an
+    error: ``z,y`` would otherwise be read as ``y,z``).
     """
     path = resolve_path(path)
     if not path.is_file():
@@ -105,7 +107,8 @@ def read_points(path) -> tuple[np.ndarray, np.ndarray | None]:
         except ValueError:
             if rows:
                 raise ValueError(f"lattice.points_file: {path} line {lineno} is not numbers: {line!r}") from None
-            continue  # header
+            _check_header(path, lineno, cells)
+            continue
         if len(vals) not in (2, 3):
             raise ValueError(f"lattice.points_file: {path} line {lineno} has {len(vals)} columns; "
                              f"expected y, z or y, z, stiff")
@@ -120,14 +123,24 @@ def read_points(path) -> tuple[np.ndarray, np.ndarray | None]:
     return arr[:, :2], stiff
 
 
+def _check_header(path, lineno: int, cells: list[str]) -> None:
+    if [c.lower() for c in cells] not in (["y", "z"], ["y", "z", "stiff"]):
+        raise ValueError(f"lattice.points_file: {path} line {lineno}: the header {','.join(cells)!r} is not "
+                         f"'y,z' or 'y,z,stiff' (the columns are read in that order)")
+
+
 def triangulated_lattice(points_file, n: int, length: float) -> TriangulatedLattice:
     """The ``_target_`` of ``lattice=triangulated``: a :class:`TriangulatedLattice`
-    of the points (and stiff mask) in the CSV ``points_file`` (:func:`read_points`)."""
+    of the points (and stiff mask) in the CSV ``points_file`` (:func:`read_points`).
+    A cross-section it refuses (collinear, near-duplicate points) names the file."""
     if points_file is None:
         raise ValueError("points_file: a triangulated lattice needs a CSV of (y, z) points "
                          "(lattice.points_file=path/to/points.csv)")
     pts, stiff = read_points(points_file)
-    return TriangulatedLattice(pts, n, length, stiff=stiff)
+    try:
+        return TriangulatedLattice(pts, n, length, stiff=stiff)
+    except ValueError as exc:
+        raise ValueError(f"lattice.points_file: {resolve_path(points_file)}: {exc}") from None
 
 
 def _raw(node, key):
@@ -165,6 +178,8 @@ def _instantiate(node, path: str, **kwargs):
         if isinstance(cause, (ValueError, TypeError)):
             msg = str(cause)
             arg = msg.split(" ", 1)[0].split(":", 1)[0].split("(", 1)[0]
+            if arg.startswith(f"{path}.") and msg.startswith(f"{arg}: "):  # the message names its key already
+                raise ConfigError(arg, msg[len(arg) + 2:]) from None
             if arg in node:
                 raise ConfigError(_config_key(node, path, arg), msg) from None
             raise ConfigError(path, f"{node.get('_target_')}: {msg}") from None
@@ -576,6 +591,10 @@ def validate(cfg) -> Model | None:
     threads = cfg.get("threads", 1)
     if not is_integer(threads) or threads < 1:
         raise ConfigError("threads", f"must be an integer >= 1, got {threads!r}")
+    seed = cfg.get("seed", 0)
+    if not is_integer(seed) or not 0 <= seed < 2 ** 64:
+        raise ConfigError("seed", f"must be an integer in [0, 2**64) (every run is seeded; -1 does not mean a "
+                                  f"random seed), got {seed!r}")
     _resume_mode(cfg)
     job = cfg.get("job", "solve")
     if job != "solve":
@@ -707,38 +726,45 @@ def run(cfg, outdir=None) -> dict:
                      cfg.get("name", "scene"), out)
             done["skipped"] = True
             return done
-    out.mkdir(parents=True, exist_ok=True)
-    removed = remove_stale_temporaries(out)
-    if removed:
-        log.info("removed %d temporary file(s) a killed run left in %s", len(removed), out)
+    with holding(out):  # one live run per folder (FolderInUse names the other)
+        removed = remove_stale_temporaries(out)
+        if removed:
+            log.info("removed %d temporary file(s) a killed run left in %s", len(removed), out)
+        if cfg.get("job", "solve") != "solve":
+            return _run_job(cfg, out, chash)
+        return _solve_and_write(cfg, model, out, chash)
 
-    job = cfg.get("job", "solve")
-    if job != "solve":
-        from hydra.utils import get_method
 
-        fn = get_method(job)
-        t0 = time.perf_counter()
-        (out / "summary.json").unlink(missing_ok=True)  # any summary.json after the job is the job's own
-        record = fn(cfg, out)
-        if not isinstance(record, dict):
-            raise TypeError(f"job {job} must return a dict, got {type(record).__name__}")
-        summary = out / "summary.json"
-        if summary.is_file():  # the job wrote its own (e.g. by write_outputs): keep it, add the returned values
-            import json
+def _run_job(cfg, out: Path, chash: str) -> dict:
+    """``cfg.job`` (a dotted path to ``fn(cfg, outdir) -> dict``) and its summary."""
+    from hydra.utils import get_method
 
-            try:
-                record = {**json.loads(summary.read_text()), **record}
-            except ValueError:
-                pass
-        record = dict(record)
-        record.setdefault("name", cfg.get("name", "scene"))
-        record.setdefault("job", job)
-        record.setdefault("wall_time", time.perf_counter() - t0)
-        record["config_hash"] = chash
-        write_json(summary, record)
-        log.info("job %s done in %.1f s; summary %s", job, record["wall_time"], summary)
-        return record
+    job = cfg.job
+    fn = get_method(job)
+    t0 = time.perf_counter()
+    (out / "summary.json").unlink(missing_ok=True)  # any summary.json after the job is the job's own
+    record = fn(cfg, out)
+    if not isinstance(record, dict):
+        raise TypeError(f"job {job} must return a dict, got {type(record).__name__}")
+    summary = out / "summary.json"
+    if summary.is_file():  # the job wrote its own (e.g. by write_outputs): keep it, add the returned values
+        import json
 
+        try:
+            record = {**json.loads(summary.read_text()), **record}
+        except ValueError:
+            pass
+    record = dict(record)
+    record.setdefault("name", cfg.get("name", "scene"))
+    record.setdefault("job", job)
+    record.setdefault("wall_time", time.perf_counter() - t0)
+    record["config_hash"] = chash
+    write_json(summary, record)
+    log.info("job %s done in %.1f s; summary %s", job, record["wall_time"], summary)
+    return record
+
+
+def _solve_and_write(cfg, model: Model, out: Path, chash: str) -> dict:
     render_cfg = cfg.get("render")
     if render_cfg is not None and render_cfg.enabled:
         from ..render import offscreen_backend
