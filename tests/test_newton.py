@@ -141,6 +141,68 @@ def test_certificate_at_the_straight_column_above_euler_is_a_saddle():
     assert "saddle" in res.message
 
 
+# -- the certificate's decision at its tolerance -------------------------------------------------
+# ``stable`` is ``lowest eigenvalue > -tol`` (torchbundle/solvers/certify.py). Every saddle above
+# has lambda ~ -0.3 and every minimum lambda >~ 0.1, far from -tol ~ 1e-6, so a decision that
+# is wrong by far more than tol passed them all (issue 23 item 21). These place the lowest
+# eigenvalue at a few tenths of tol on either side of -tol.
+def known_hessian(lowest, shape=(2, 4, 6), seed=0):
+    """A dense symmetric H (scipy csr) with eigenvalues ``lowest * tol`` and 1..3, where tol is
+    the certificate's 1e-8 max|diag H| (the lowest eigenvalue moves the diagonal by ~1e-16 of it)."""
+    import scipy.sparse as sp
+
+    N = math.prod(shape)
+    rng = np.random.default_rng(seed)
+    Q, _ = np.linalg.qr(rng.standard_normal((N, N)))
+    w = np.linspace(1.0, 3.0, N)
+    tol = 1e-8 * np.abs(np.einsum("ij,j,ij->i", Q, w, Q)).max()
+    w[0] = lowest * tol
+    H = (Q * w) @ Q.T
+    return sp.csr_matrix((H + H.T) / 2), torch.zeros(shape, dtype=torch.float64), w[0]
+
+
+@pytest.mark.parametrize("shape", [(2, 4, 6), (2, 1, 1)], ids=["sparse", "dense"])
+@pytest.mark.parametrize("lowest, stable", [(-1.5, False), (-0.5, True), (0.5, True)])
+def test_certificate_decides_at_minus_tol_on_a_known_hessian(shape, lowest, stable):
+    H, q, lam = known_hessian(lowest, shape)
+    cert = certify(None, q, H=H)
+    assert cert.tol == pytest.approx(1e-8 * np.abs(H.diagonal()).max(), rel=1e-12)
+    assert cert.min_eigenvalue == pytest.approx(lam, rel=1e-6)
+    assert cert.stable is stable, (cert.min_eigenvalue, cert.tol, cert.how)
+    if cert.negatives is not None:  # counted where the path knows it (dense, or positive definite)
+        assert cert.negatives == (1 if lam < 0 else 0)
+
+
+def rod_with_lowest_eigenvalue(lowest, hvp):
+    """The straight pinned column (q = 0, an equilibrium at any load) with its lowest Hessian
+    eigenvalue at ``lowest`` times the certificate's tol. The axial load adds -P r to every
+    eigenvalue at q = 0, so lambda(P) = lambda(0) - P r: P is set from the dense lambda(0), then
+    refined once for tol's own (small) dependence on P."""
+    n = 16
+    kw = dict(max_products=0) if hvp else {}  # 0: no assembly, Lanczos on Hessian-vector products
+    model = rod(n, 0.0, tb.Pinned(1e4))
+    q = model.reference_state()
+    lam0 = torch.linalg.eigvalsh(tb.stability.HessianOperator(model, q).dense())[0].item()
+    P = 0.0
+    for _ in range(3):
+        tol = certify(rod(n, P, tb.Pinned(1e4)), q, **kw).tol
+        P = (lam0 - lowest * tol) / model.lattice.r
+    model = rod(n, P, tb.Pinned(1e4))
+    lam = torch.linalg.eigvalsh(tb.stability.HessianOperator(model, q).dense())[0].item()
+    return model, q, lam, kw
+
+
+@pytest.mark.parametrize("hvp", [False, True], ids=["assembled", "hessian-vector"])
+@pytest.mark.parametrize("lowest, stable", [(-1.5, False), (-0.5, True), (0.5, True)])
+def test_certificate_decides_at_minus_tol_near_the_euler_load(hvp, lowest, stable):
+    model, q, lam, kw = rod_with_lowest_eigenvalue(lowest, hvp)
+    cert = certify(model, q, **kw)
+    assert lam / cert.tol == pytest.approx(lowest, rel=1e-3)  # the case is the one named
+    assert cert.min_eigenvalue == pytest.approx(lam, rel=1e-4)
+    assert cert.stable is stable, (cert.min_eigenvalue, cert.tol, cert.how)
+    assert ("Hessian-vector" in cert.how) is hvp
+
+
 def test_escape_leaves_the_saddle_for_the_elastica():
     from test_solve import elastica_shortening
     n = 32
