@@ -217,3 +217,27 @@ def test_limits_return_best_state_not_converged():
 
 
 # Bad-input tests (sizes, coefficients, assembly, states, solver arguments) live in tests/test_bad_input.py.
+
+
+
+# -- converged means gradient RMS <= gtol, for every method -------------------------------------
+def rms_of_gradient(model, q):
+    """The gradient RMS over all angles of each scene, from autograd here (not the solver's own)."""
+    q = q.detach().clone().requires_grad_(True)
+    (g,) = torch.autograd.grad(model.energy(q).sum(), q)
+    return g.pow(2).mean((-1, -2, -3)).sqrt()
+
+
+@pytest.mark.parametrize("method", tb.solvers.METHODS)
+@pytest.mark.parametrize("gtol", [1e-4, 1e-7])
+def test_converged_means_gradient_rms_at_most_gtol(method, gtol):
+    """``res.converged`` implies ``grad_rms <= gtol`` at the returned state, reported and recomputed.
+    A stop test loose by 10x (``<= 10 gtol``) passed the suite before (issue 23 item 21): here
+    each method solves the buckling column from four starts, so some solve crosses the window
+    (gtol, 10 gtol] on its way down."""
+    model = rod(12, 1.3 * P_EULER, tb.Pinned(100.0))
+    res = tb.minimize(model, model.initial_state([0, 1, 2, 3], amplitude=0.2), method=method, gtol=gtol,
+                      max_iter=5000)
+    assert bool(res.converged.all()), res.message
+    assert bool((res.grad_rms <= gtol).all()), (res.grad_rms, gtol)
+    assert bool((rms_of_gradient(model, res.q) <= gtol * (1 + 1e-9)).all())
