@@ -122,6 +122,34 @@ def test_terms_match_loop_references(scaling, cut):
             assert float(got[name]) == pytest.approx(v, rel=1e-11, abs=1e-13), name
 
 
+@pytest.mark.parametrize("scaling", ["per_length", "thesis"])
+@pytest.mark.parametrize("lattice", ["hexagonal", "triangulated"])
+def test_achiral_cut_of_a_prism_matches_its_six_staircase_cuts(scaling, lattice):
+    """On prisms (triangular cells) the achiral cut is the mean of the six staircase cuts, one per
+    vertex order (docs/model.md §3): tests/reference.py sums all 18 tetrahedra at weight 1/6, the
+    library its 12 distinct ones at 1/3 and 1/6. The lattices above are all quads, so twelve equal
+    weights of 1/4 (the same sum, the same reference energy) passed before (issue 23 item 21)."""
+    if lattice == "hexagonal":
+        lat = tb.HexagonalLattice(1, 4, L)
+    else:
+        rng = np.random.default_rng(3)
+        pts = np.c_[np.cos(np.arange(6) * math.pi / 3), np.sin(np.arange(6) * math.pi / 3)]
+        lat = tb.TriangulatedLattice(np.concatenate([[[0.1, -0.05]], pts + 0.05 * rng.standard_normal((6, 2))]),
+                                     4, L)
+    assert lat.cells.shape[1] == 3
+    model = tb.Model(lat, [tb.NonOverlap(0.05, 1.3, cut="achiral")], scaling=scaling)
+    base = lat.base.numpy()
+    x0 = ref.nodes(np.zeros(model.state_shape), base, lat.n, lat.length)
+    s = lat.r if scaling == "per_length" else 1.0
+    for seed in range(2):
+        q = model.initial_state(seed, 0.4)
+        x = ref.nodes(q.numpy(), base, lat.n, lat.length)
+        want = s * ref.non_overlap(x, x0, lat.cells.tolist(), lat.n, 0.05, 1.3, cut="achiral")
+        assert float(model.energy(q)) == pytest.approx(want, rel=1e-11)
+        # and the cut is not the thesis's one here: the comparison can tell cuts apart
+        assert want != pytest.approx(s * ref.non_overlap(x, x0, lat.cells.tolist(), lat.n, 0.05, 1.3), rel=1e-6)
+
+
 def test_conversion_to_the_thesis_form():
     """At a given n: C1_len = C1_node n/L gives the thesis's non-overlap energy exactly; a distributed
     load N_len = N_node n/L gives it up to the far-end node, which the per-length form weights by 1/2."""
