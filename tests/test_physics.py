@@ -126,7 +126,7 @@ def test_terms_match_loop_references(scaling, cut):
 @pytest.mark.parametrize("lattice", ["hexagonal", "triangulated"])
 def test_achiral_cut_of_a_prism_matches_its_six_staircase_cuts(scaling, lattice):
     """On prisms (triangular cells) the achiral cut is the mean of the six staircase cuts, one per
-    vertex order (docs/model.md §3): tests/reference.py sums all 18 tetrahedra at weight 1/6, the
+    vertex order (docs/model.md, "Achiral non-overlap cut"): tests/reference.py sums all 18 tetrahedra at weight 1/6, the
     library its 12 distinct ones at 1/3 and 1/6. The lattices above are all quads, so twelve equal
     weights of 1/4 (the same sum, the same reference energy) passed before (issue 23 item 21)."""
     if lattice == "hexagonal":
