@@ -175,6 +175,28 @@ def test_alternating_rings_torsional_buckling():
     assert c2.label == "torsional_buckling" and not c2.alternating[0]
 
 
+@pytest.mark.parametrize("tangential, label", [(7, "internal_buckling"), (8, "torsional_buckling"),
+                                               (9, "torsional_buckling")])
+def test_torsional_from_exactly_half_the_buckled_filaments_tangential(tangential, label):
+    """Thresholds.tangential = 0.5 is met with equality by the calibrated Figure 8.3 (alternating
+    rings, exactly half tangential), so the rule is ``>=``: of the 16 interior filaments, all
+    buckled, ``tangential`` move along ê_t and the rest along ê_r (issue 23 item 21)."""
+    lat = tb.AxisymmetricLattice(3, 8, 12, 6.0)
+    n = lat.n
+    bump = torch.sin(math.pi * torch.arange(n + 1, dtype=torch.float64) / n)
+    _, er, et = M.frame(lat)
+    interior = torch.nonzero(~lat.boundary).flatten()
+    assert len(interior) == 16
+    x = lat.reference_positions().clone()
+    for i, f in enumerate(interior.tolist()):
+        sign = 1.0 if i % 2 == 0 else -1.0  # alternate senses, so no ring turns or swells as a whole
+        x[f, :, 1:] += sign * 0.08 * bump[:, None] * (et[f] if i < tangential else er[f])
+    c = classify_positions(lat, x)
+    m = c.measures[0]
+    assert m["buckled_fraction_interior"] == 1.0 and m["tangential_fraction"] == tangential / 16
+    assert c.label == label
+
+
 def test_ring_index():
     assert M.ring_index(tb.AxisymmetricLattice(3, 5, 4, 1.0)).tolist() == sum([[i] * 5 for i in range(3)], [])
     cart = M.ring_index(tb.CartesianLattice(3, 4, 4, 1.0)).tolist()
@@ -314,7 +336,9 @@ def test_pinch_squeezing_the_interior_affinely_is_pinched_not_a_buckle():
     m = c.measures[0]
     # the whole-section linear fit cannot follow both strains: the old rule saw a buckle
     assert m["max_nonaffine_deflection_interior"] > Thresholds().buckle * lat.length
-    assert classify_positions(lat, x, affine=0.0).label in ("internal_buckling", "torsional_buckling")
+    # ... a radial one: every buckled filament's largest deflection is along its radius
+    old = classify_positions(lat, x, affine=0.0)
+    assert old.label == "internal_buckling" and old.measures[0]["tangential_fraction"] == 0.0
     assert c.label == "pinched" and m["affine_squeeze_residual"] < 1e-12 and m["squeeze_strain_min"] < -0.09
     # the Cartesian face pinch of Figure 6.1, faces squeezed more than the interior
     cart = tb.CartesianLattice(5, 5, 12, 6.0)
@@ -327,14 +351,19 @@ def test_buckled_interior_inside_a_pinch_is_internal_buckling():
     bump = torch.sin(math.pi * torch.arange(n + 1, dtype=torch.float64) / n)
     x = squeezed_sheath(lat)
     g = torch.Generator().manual_seed(1)
-    _, er, _ = M.frame(lat)
+    p0, er, et = M.frame(lat)
     kick = torch.randn(lat.num_filaments, 2, generator=g, dtype=torch.float64) * 0.1
     kick = kick - 0.9 * (kick * er).sum(-1, keepdim=True) * er  # mostly not along the radius ...
     kick = kick + 0.1 * er  # ... and outward: filaments bunching on their own, not a squeeze
     x[~lat.boundary, :, 1:] += kick[~lat.boundary][:, None, :] * bump[None, :, None]
     c = classify_positions(lat, x)
     assert c.measures[0]["affine_squeeze_residual"] > 0.5
-    assert c.label in ("internal_buckling", "torsional_buckling")
+    # which of the two buckles: at mid-length each interior filament has moved by its kick and the
+    # squeeze (-0.1 p0); 15 of the 24 mainly tangentially, so torsional (>= half, Thresholds.tangential)
+    d = (kick - 0.1 * p0)[~lat.boundary]
+    mostly_tangential = (d * et[~lat.boundary]).sum(-1).abs() > (d * er[~lat.boundary]).sum(-1).abs()
+    assert int(mostly_tangential.sum()) == 15 and c.measures[0]["buckled_fraction_interior"] == 1.0
+    assert c.measures[0]["tangential_fraction"] == 15 / 24 and c.label == "torsional_buckling"
     # ... and a filament bent radially on its own, one per ring, is internal buckling
     y = squeezed_sheath(lat)
     ring = M.ring_index(lat)
