@@ -18,6 +18,10 @@ CONF = Path(__file__).resolve().parent.parent / "torchbundle" / "conf"
 SCENES = sorted(p.stem for p in (CONF / "experiment" / "thesis").glob("*.yaml"))
 # Reduced sizes: 3x3 Cartesian (one interior filament), 2 rings of 5 axisymmetric, n = 6.
 REDUCED = {"cartesian": ["lattice.l=3", "lattice.m=3"], "axisymmetric": ["lattice.l=2", "lattice.m=5"]}
+# The scenes whose reduced size shows the label of the full-size run (README, "Thesis scenarios").
+KEEPS_ITS_LABEL = {"fig6_1_pinched": "pinched", "fig8_1_pinched": "pinched", "fig6_7_rotation": "rotated",
+                   "fig6_8_rotation": "rotated", "fig6_11_divergence": "breakthrough",
+                   "fig6_12_stiff_springs": "breakthrough"}
 
 
 def test_all_fifteen_scenarios_are_there():
@@ -37,7 +41,18 @@ def test_scenario_runs_end_to_end_at_reduced_size(scene, tmp_path):
     on_disk = json.loads((tmp_path / "summary.json").read_text())
     assert (tmp_path / "result.npz").is_file()
     assert on_disk["energy"] == pytest.approx(s["energy"]) and np.isfinite(s["energy"])
-    assert s["label"] in LABELS
+    # the summary's label is the classification of the state it saved ...
+    import torch
+
+    import torchbundle as tb
+
+    saved = torch.as_tensor(np.load(tmp_path / "result.npz")["q"])
+    c = tb.analysis.classify(cli.build_model(cfg), saved)
+    assert s["label"] in LABELS and s["label"] == c.label and s["alternating"] == c.alternating[0]
+    # ... and where the reduced scene keeps the thesis's behaviour, it is that one (the rest of
+    # the scenes need full size: test_recalibrated_defaults_show_the_thesis_behaviour, slow)
+    if scene in KEEPS_ITS_LABEL:
+        assert s["label"] == KEEPS_ITS_LABEL[scene], s["measures"]
     assert s["converged"], s["message"]
     # The scenario's own loads reach the model: each nonzero load is an assembled term.
     names = set(s["energies"])
