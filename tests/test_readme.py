@@ -17,8 +17,8 @@ gains one). What runs, and what is substituted:
   without solving. The slow test runs the command in an empty folder with
   :data:`SMALL` appended (a small bundle, a loose gtol; the render stays
   on), and checks that the files the README lists are written.
-* Python blocks: the fast test compiles them; the slow test runs each in
-  a fresh interpreter, as written (they are sized to run in seconds).
+* Python blocks: the fast test runs them in this process; the slow test runs
+  each in a fresh interpreter, as written (they are sized to run in seconds).
 """
 from __future__ import annotations
 
@@ -129,8 +129,16 @@ def test_cli_commands_compose_and_build(argv):
 
 
 @pytest.mark.parametrize("index", range(len(blocks("python"))))
-def test_python_blocks_compile(index):
-    compile(blocks("python")[index], f"README.md python block {index}", "exec")
+def test_python_blocks_run_in_process(index):
+    """Each block runs to its end in this interpreter (under a second: the imports are done);
+    compiling alone let a renamed function or a changed signature through."""
+    import torch
+
+    threads = torch.get_num_threads()
+    try:
+        exec(compile(blocks("python")[index], f"README.md python block {index}", "exec"), {"__name__": "__readme__"})
+    finally:
+        torch.set_num_threads(threads)  # the block sets one thread for itself
 
 
 # -- the blocks run -------------------------------------------------------------
