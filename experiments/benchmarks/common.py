@@ -26,53 +26,55 @@ ROOT = HERE.parents[1]
 # (git-ignored), so it never overwrites the committed full-run numbers.
 RESULTS = HERE / "results" / ("quick" if "--quick" in sys.argv[1:] else "")
 
-# The thesis-sized scene (docs/model.md §7, second probe), overridden by the
-# calibrated defaults in torchbundle/conf/ where they are committed.
-DEFAULTS = dict(l=5, m=15, n=40, length=24.0, radius=1.0, b_int=1.0, b_ext=10.0, k=0.01, c1=1e-3, c2=1.0,
-                c3=1000.0, nx=0.4, np=0.1, nrot=0.0)
+# The thesis-sized scene (docs/model.md §7, second probe) as the command line composes it: the
+# 2026 per-node calibration (material=thesis_per_node: per-node sums, the thesis's cut and penalty
+# clamp) at the length it was calibrated with, the default clamped_clamped ends and loads, and the
+# benchmarks' shape 5 x 15, n = 40 (the task's, not conf's resolution).
+SCENE = ("material=thesis_per_node", "lattice=axisymmetric", "lattice.length=1.4", "lattice.l=5", "lattice.m=15",
+         "lattice.n=40", "render=off")
+
+
+def scene_config(*overrides):
+    """The command line's config of :data:`SCENE`, with further ``key=value`` overrides."""
+    from hydra import compose, initialize_config_dir
+
+    from torchbundle.app import cli
+
+    with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
+        return compose(config_name="config", overrides=[*SCENE, *overrides])
 
 
 def scene_defaults() -> dict:
-    """DEFAULTS with the material, Np, length and radius of torchbundle/conf/config.yaml and
-    torchbundle/conf/lattice/axisymmetric.yaml, where present (the calibrated defaults)."""
-    out = dict(DEFAULTS)
-    try:
-        import yaml
+    """The scene's shape, material and loads (per node), read from its composed config."""
+    from omegaconf import OmegaConf
 
-        cfg = yaml.safe_load((ROOT / "torchbundle" / "conf" / "config.yaml").read_text())
-        for key in ("b_int", "b_ext", "k", "c1", "c2", "c3"):
-            if key in cfg.get("material", {}):
-                out[key] = float(cfg["material"][key])
-        for key in ("np",):
-            if key in cfg.get("loads", {}):
-                out[key] = float(cfg["loads"][key])
-        # The benchmarks' shape is the task's (5 x 15, n = 40), not conf's resolution.
-        lat = yaml.safe_load((ROOT / "torchbundle" / "conf" / "lattice" / "axisymmetric.yaml").read_text())
-        for key in ("length", "radius"):
-            out[key] = float(lat.get(key, out[key]))
-    except (OSError, ImportError, AttributeError, TypeError):
-        pass
+    cfg = OmegaConf.to_container(scene_config(), resolve=True)
+    lat, mat, loads = cfg["lattice"], cfg["material"], cfg["loads"]
+    out = {k: lat[k] for k in ("l", "m", "n", "length", "radius")}
+    out.update({k: mat[k] for k in ("b_int", "b_ext", "k", "c1", "c2", "c3")})
+    out.update({k: loads[k] for k in ("nx", "np", "nrot")})
     return out
 
 
-def thesis_model(nx=0.4, np_=None, nrot=0.01, n=None, l=None, m=None, dtype=torch.float64, skip_zero=False,
+def thesis_model(nx=0.4, np_=None, nrot=0.01, n=None, l=None, m=None, dtype=torch.float64,
                  every_term=True) -> tb.Model:
     """The axisymmetric bundle with every term on: bending, springs, non-overlap,
-    axial, radial pinch, rotation, clamped + pinned. Loads may be (S,) tensors.
+    axial, radial pinch, rotation (left out with ``every_term=False``), clamped +
+    pinned. Loads may be (S,) tensors; ``np_`` defaults to the config's.
 
-    The coefficients are the command line's calibrated per-node ones, so the
-    model is built as the command line builds it: ``scaling="thesis"`` and the
-    thesis's 4-of-8 cut (``cut="thesis"``). The library's defaults (per-length,
+    Built by the command line's ``cli.build_model`` from :func:`scene_config`, so
+    the coefficients are its calibrated per-node ones (``scaling="thesis"``, the
+    thesis's 4-of-8 cut, ``cut="thesis"``). The library's defaults (per-length,
     achiral, issue 13) would make this another scene: the achiral cut alone
-    costs 1.4x an evaluation of it."""
-    p = scene_defaults()
-    lat = tb.AxisymmetricLattice(l or p["l"], m or p["m"], n or p["n"], p["length"], radius=p["radius"])
-    terms = [tb.Bending(p["b_int"], p["b_ext"]), tb.Springs(p["k"]), tb.NonOverlap(p["c1"], p["c2"], cut="thesis"),
-             tb.AxialLoad(nx), tb.RadialPinchLoad(p["np"] if np_ is None else np_)]
-    if every_term:
-        terms.append(tb.RotationLoad(nrot))
-    return tb.Model(lat, terms, boundary=[tb.Clamped(p["c3"]), tb.Pinned(p["c3"])], dtype=dtype,
-                    skip_zero=skip_zero, scaling="thesis")
+    costs 1.4x an evaluation of it. As on the command line, a term whose
+    coefficients are all zero is left out."""
+    from torchbundle.app import cli
+
+    shape = [f"lattice.{k}={v}" for k, v in (("l", l), ("m", m), ("n", n)) if v is not None]
+    loads = dict(nx=nx, nrot=nrot if every_term else 0.0)
+    if np_ is not None:
+        loads["np"] = np_
+    return cli.build_model(scene_config(*shape), dtype=dtype, **loads)
 
 
 def best_time(fn, *, number=20, repeat=7, warmup=3) -> float:
