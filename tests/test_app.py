@@ -42,7 +42,7 @@ def precheck(monkeypatch, tmp_path, *args):
 BAD = [
     ("lattice.l=-3", "lattice.l: l must be >= 1, got -3"),
     ("lattice.n=0", "lattice.n: n must be >= 2, got 0"),
-    ("solver.method=bfgs", "solver.method: Invalid value 'bfgs', expected one of [auto, newton, lbfgs, scipy, batched]"),
+    ("solver.method=bfgs", "solver.method: Invalid value 'bfgs', expected one of [auto, newton, lbfgs, scipy, batched, newton_krylov]"),
     ("render.field=curv", "render.field: Invalid value 'curv', expected one of [curvature, displacement, "
                           "radial_displacement, x]"),
     ("dtype=float16", "dtype: Invalid value 'float16', expected one of [float64, float32]"),
@@ -327,6 +327,7 @@ WRITERS = {"savefig", "mimsave", "imwrite", "write_text", "write_bytes", "save",
 OWN_WAY = {
     ("render.py", "save"),  # the .vtm and its pieces: a temporary folder, renamed into place at the end
     ("render.py", "screenshot"),  # return_img=True: an array, no file
+    ("memory.py", "open"),  # "5" to /proc/self/clear_refs: resets the kernel's peak-memory count, no file
 }
 
 
@@ -456,7 +457,7 @@ def test_unconverged_run_warns_records_status_and_is_rerun(tmp_path, caplog):
     assert skip["skipped"] is True
     # The method asked is logged, and summary.json says what it ran.
     assert any("method auto" in r.getMessage() for r in caplog.records)
-    assert on_disk["stages"][0] in ("newton", "lbfgs")
+    assert on_disk["stages"][0] in ("newton", "newton_krylov")
 
 
 def test_converged_run_is_skipped_on_resume(tmp_path):

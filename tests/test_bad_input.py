@@ -189,7 +189,7 @@ def test_bad_seeds(seed, err, match):
 
 # -- solver arguments --------------------------------------------------------------------
 @pytest.mark.parametrize("kw, err, match", [
-    (dict(method="bfgs"), ValueError, r"method must be one of \('auto', 'newton', 'lbfgs', 'scipy', 'batched'\), got 'bfgs'"),
+    (dict(method="bfgs"), ValueError, r"method must be one of \('auto', 'newton', 'lbfgs', 'scipy', 'batched', 'newton_krylov'\), got 'bfgs'"),
     (dict(gtol=-1.0), ValueError, "gtol must be a positive number, got -1.0"),
     (dict(gtol=float("nan")), ValueError, "gtol must be a positive number"),
     (dict(max_iter=0), ValueError, "max_iter must be a positive integer, got 0"),
@@ -237,7 +237,7 @@ def make_cfg(*overrides):
 @pytest.mark.parametrize("override, match", [
     ("loads.nx=abc", "Value 'abc' of type 'str' could not be converted to Float\n    full_key: loads.nx"),
     ("lattice.n=2.5", "Value '2.5' of type 'float' could not be converted to Integer\n    full_key: lattice.n"),
-    ("solver.method=bfgs", "Invalid value 'bfgs', expected one of [auto, newton, lbfgs, scipy, batched]"),
+    ("solver.method=bfgs", "Invalid value 'bfgs', expected one of [auto, newton, lbfgs, scipy, batched, newton_krylov]"),
     ("solver.coordinates=knots", "Invalid value 'knots', expected one of [edges, joints]"),
     ("render.field=curv", "Invalid value 'curv', expected one of [curvature, displacement, radial_displacement, x]"),
     ("seed=abc", "could not be converted to Integer\n    full_key: seed"),

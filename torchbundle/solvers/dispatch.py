@@ -248,7 +248,7 @@ def _implicit(model, q0, kw) -> Result:
 # ~10-50 products and no matrix. On single filaments the assembled Newton is
 # faster up to n ~ 64-128 (n = 64: 0.07 s against 0.08 s; n = 128: 0.33 s
 # against 0.12 s, gtol 1e-8); on every bundle of the thesis Newton-Krylov is
-# (median 2.2x over the 15 thesis scenes against the earlier auto).
+# (median 2.8 s against 6.9 s on 14 thesis scenes at gtol 1e-8).
 NEWTON_WORK = 50_000  # products x unknowns of one assembly: below it, the assembled Newton
 
 
