@@ -34,6 +34,7 @@ RUNS = {
     "benchmarks/pareto.py": ["--help"],
     "benchmarks/peer.py": ["--help"],
     "benchmarks/run.py": ["--help"],
+    "benchmarks/scale.py": ["--help"],
     "benchmarks/scaling.py": ["--quick"],  # builds common.thesis_model's scene, single and batched (~30 s)
     "benchmarks/solver.py": ["--help"],
     "benchmarks/sweep.py": ["--help"],
