@@ -9,9 +9,8 @@ import torch
 
 import torchbundle as tb
 from torchbundle.solvers.certify import EIG_RTOL, LOBPCG_RTOL, certify, certify_matrix_free
-from torchbundle.solvers.operators import (BlockPreconditioner, HessianOperator, distance1_colouring,
-                                           lifted_blocks, lowest_eigenpair)
-from torchbundle.solvers.hessian import filament_graph
+from torchbundle.solvers.hessian import distance1_colouring, filament_graph
+from torchbundle.solvers.operators import BlockPreconditioner, HessianOperator, lifted_blocks, lowest_eigenpair
 
 PI2 = math.pi ** 2
 

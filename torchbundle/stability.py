@@ -29,6 +29,7 @@ import torch
 
 from ._checks import check_number, check_real
 from .model import Model
+from .solvers.operators import HessianOperator  # noqa: F401  tb.stability.HessianOperator: one builder of H v
 
 EIG_METHODS = ("auto", "dense", "eigsh")
 
@@ -50,59 +51,6 @@ class Eigen:
 
     def __iter__(self):  # values, vectors = lowest_eigenvalues(...)
         return iter((self.values, self.vectors))
-
-
-class HessianOperator:
-    """Hessian-vector products ``v -> H v`` of ``model.energy`` at a fixed ``q``.
-
-    The gradient graph is built once (``create_graph=True``); each product is
-    one backward pass through it, ``H v = ∂(g·v)/∂q``.
-
-    Args:
-        model: the :class:`~torchbundle.Model` (one scene: unbatched coefficients).
-        q: (2, F, n) state.
-    """
-
-    def __init__(self, model: Model, q: torch.Tensor):
-        self.model = model
-        self.shape = tuple(q.shape)
-        self.size = int(q.numel())
-        self.products = 0
-        with torch.enable_grad():
-            self._q = q.detach().clone().requires_grad_(True)
-            (self._g,) = torch.autograd.grad(model.energy(self._q).sum(), self._q, create_graph=True)
-        if not self._g.requires_grad:  # an energy linear in q: H = 0
-            self._g = None
-
-    def matvec(self, v: torch.Tensor) -> torch.Tensor:
-        """``H v`` for v of shape (..., 2, F, n) or flat (N,), same shape back."""
-        v = torch.as_tensor(v, dtype=self._q.dtype, device=self._q.device)
-        vs = v.reshape(self.shape)
-        self.products += 1
-        if self._g is None:
-            return torch.zeros_like(v)
-        with torch.enable_grad():
-            (hv,) = torch.autograd.grad(self._g, self._q, grad_outputs=vs, retain_graph=True)
-        return hv.detach().reshape(v.shape)
-
-    def dense(self) -> torch.Tensor:
-        """The (N, N) Hessian, column by column (only for small models)."""
-        eye = torch.eye(self.size, dtype=self._q.dtype, device=self._q.device)
-        cols = [self.matvec(eye[i]) for i in range(self.size)]
-        h = torch.stack(cols, dim=1)
-        return 0.5 * (h + h.T)
-
-    def linear_operator(self):
-        """A SciPy :class:`~scipy.sparse.linalg.LinearOperator` of shape (N, N)."""
-        from scipy.sparse.linalg import LinearOperator
-
-        def mv(x):
-            x = np.asarray(x, dtype=np.float64)
-            if x.ndim == 2:
-                return np.stack([mv(c) for c in x.T], axis=1)
-            return self.matvec(torch.from_numpy(x.copy())).cpu().numpy().astype(np.float64)
-
-        return LinearOperator((self.size, self.size), matvec=mv, matmat=mv, rmatvec=mv, dtype=np.float64)
 
 
 def hessian_vector_product(model: Model, q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:

@@ -51,6 +51,8 @@ with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
 model = cli.build_model(cfg)
 t_build = time.perf_counter() - t0
 q0 = model.initial_state(int(cfg.seed), float(cfg.solver.amplitude))
+from torchbundle.solvers.memory import rss
+baseline = rss()
 t = time.perf_counter()
 res = tb.minimize(model, q0, method=spec["method"], gtol=spec["gtol"], max_iter=100000,
                   time_limit=spec.get("time_limit"), on_nonfinite="return")
@@ -60,6 +62,7 @@ print(json.dumps(dict(N=int(q0.numel()), F=model.lattice.num_filaments, n=model.
                       energy=float(res.energy), grad_rms=float(res.grad_rms), iterations=int(res.iterations),
                       min_eigenvalue=None if res.min_eigenvalue is None else float(res.min_eigenvalue),
                       peak_memory_gb=None if res.peak_memory is None else res.peak_memory / 2**30,
+                      baseline_gb=None if baseline is None else baseline / 2**30,
                       message=res.message, stats=getattr(res, "stats", {}))))
 """
 
@@ -112,12 +115,15 @@ def plot(rows: dict, path: pathlib.Path) -> dict:
     fits = {}
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for fam, marker in (("n", "o"), ("w", "s"), ("hex", "^")):
-        pts = sorted((r["N"], r["wall_s"], r["peak_memory_gb"], r["status"]) for k, r in rows.items()
-                     if k.startswith(fam + "/") and "N" in r)
+        # memory: the solve's own, above the process's resident memory before it (where recorded)
+        pts = sorted((r["N"], r["wall_s"], r["peak_memory_gb"] - (r.get("baseline_gb") or 0.0), r["status"])
+                     for k, r in rows.items() if k.startswith(fam + "/") and "N" in r)
         if not pts:
             continue
         N = [p[0] for p in pts]
-        label = {"n": "fig8_3, n = 12..192", "w": "axisymmetric 5x15..20x60, n = 12", "hex": "hexagonal fascicle"}[fam]
+        label = {"n": "fig8_3, n = ", "w": "axisymmetric, n = 12, F = ", "hex": "hexagonal fascicle, F = "}[fam]
+        label += ", ".join(str(k.split("=")[-1] if fam == "n" else r["F"]) for k, r in sorted(
+            ((k, r) for k, r in rows.items() if k.startswith(fam + "/") and "N" in r), key=lambda kr: kr[1]["N"]))
         for ax, j, what in ((axes[0], 1, "time"), (axes[1], 2, "memory")):
             ys = [p[j] for p in pts]
             ax.loglog(N, ys, marker=marker, label=label)
@@ -128,8 +134,11 @@ def plot(rows: dict, path: pathlib.Path) -> dict:
             if len({x for x, _ in sel}) > 1:
                 fits[f"{fam}_{what}"] = round(fit(*zip(*sel)), 2)
     axes[0].set_title("solve + certificate wall time"), axes[0].set_ylabel("s")
-    axes[1].set_title("peak resident memory of the process"), axes[1].set_ylabel("GiB")
+    axes[1].set_title("peak memory of the solve, above the process's before it", fontsize=10), axes[1].set_ylabel("GiB")
     for ax in axes:
+        lo, hi = ax.get_xlim()
+        y0 = ax.get_ylim()[0]
+        ax.loglog([lo, hi], [y0 * 1.5, y0 * 1.5 * hi / lo], "k:", lw=0.8, label="slope 1 (linear in N)")
         ax.set_xlabel("unknowns N"), ax.grid(True, which="both", alpha=0.3), ax.legend(fontsize=8)
     fig.suptitle("newton_krylov, certified, 1 thread (red x: not a certified minimum); fitted exponents "
                  + ", ".join(f"{k} {v}" for k, v in fits.items()), fontsize=8)

@@ -171,3 +171,22 @@ def _attach_partial(exc: BaseException, model, tracker: _Tracker, q0, iterations
         exc.result = _finish(model, tracker, q0, False, iterations, t0, "interrupted (KeyboardInterrupt)", method,
                              history, "return", hit_max_iter=True)
 
+
+
+def accepted_step(e0: float, e1: float, g1: torch.Tensor, g_norm: float, pred: float, dtype) -> float | None:
+    """The trust-region test of the Newton methods: the ratio of actual to
+    predicted decrease when a trial step from energy ``e0`` (gradient norm
+    ``g_norm``) to ``e1`` (gradient ``g1``) is taken, else None.
+
+    Taken when the energy falls by at least a tenth of the quadratic model's
+    prediction ``pred``; where that prediction is below the energy's
+    rounding (``100 eps (|E| + 1)``: float32 near a minimum) the energy
+    cannot judge the step, and the gradient does (taken when its norm falls,
+    ratio 1)."""
+    if not (math.isfinite(e1) and bool(torch.isfinite(g1).all())) or not pred > 0:
+        return None
+    noise = 100 * torch.finfo(dtype).eps * (abs(e0) + 1.0)
+    decrease = e0 - e1
+    if decrease >= 0.1 * pred or (pred < noise and decrease > -noise and float(g1.norm()) < g_norm):
+        return decrease / pred if pred > noise else 1.0
+    return None

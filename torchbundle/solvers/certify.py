@@ -32,6 +32,7 @@ import numpy as np
 import torch
 
 from .hessian import Factor, HessianAssembler
+from .operators import BlockPreconditioner, HessianOperator, lowest_eigenpair
 
 
 # Above this many products x unknowns an assembled Hessian (and its
@@ -103,11 +104,10 @@ def certify(model, q: torch.Tensor, *, assembler: HessianAssembler | None = None
                 how = "Lanczos (sparse Hessian)"
             lam, vec = float(w[0]), V[:, 0]
     else:
-        asm = _HVP(model, q)
-        op = LinearOperator((N, N), matvec=asm, dtype=np.float64)
+        op = HessianOperator(model, q).linear_operator()
         w, V = eigsh(op, k=1, which="SA", v0=start, tol=1e-6, maxiter=max(300, N))
         lam, vec, neg = float(w[0]), V[:, 0], None
-        d = float(np.abs(asm(np.eye(1, N, 0).ravel())).max())
+        d = float(np.abs(op.matvec(np.eye(1, N, 0).ravel())).max())
         tol = EIG_RTOL * max(d, abs(lam), 1.0)
         how = "Lanczos (Hessian-vector products)"
     vec_t = torch.as_tensor(vec.reshape(shape), dtype=q.dtype, device=q.device)
@@ -118,13 +118,11 @@ def certify(model, q: torch.Tensor, *, assembler: HessianAssembler | None = None
 def certify_matrix_free(model, q: torch.Tensor, *, preconditioner=None, v0: torch.Tensor | None = None,
                         deadline: float | None = None, rtol: float = LOBPCG_RTOL) -> Certificate:
     """The certificate without a matrix: block-preconditioned LOBPCG on Hessian-vector products."""
-    from .operators import BlockPreconditioner, HessianOperator, lowest_eigenpair
-
     op = HessianOperator(model, q)
     prec = preconditioner if preconditioner is not None else BlockPreconditioner(model)
     before = prec.products
     prec.update(q, deadline)  # at this state: the blocks also bound the lowest eigenvalue from above
-    scale = float(1.0 / prec._inv.min()) if prec._inv.numel() else 1.0
+    scale = prec.scale
     tol = EIG_RTOL * scale
     start = v0
     if prec.lowest < -tol:  # a negative block: a saddle, and its mode is a good start
@@ -144,24 +142,6 @@ def certify_matrix_free(model, q: torch.Tensor, *, preconditioner=None, v0: torc
     stable = False if lam <= -tol else (True if converged else None)
     return Certificate(min_eigenvalue=float(lam), vector=vec_t, stable=stable, tol=tol, negatives=None,
                        how=how, residual=res)
-
-
-class _HVP:
-    """``v -> H v`` (float64 arrays) by double backward at a fixed state."""
-
-    def __init__(self, model, q):
-        self.shape = tuple(q.shape)
-        with torch.enable_grad():
-            self.q = q.detach().clone().requires_grad_(True)
-            (self.g,) = torch.autograd.grad(model._energy_eager(self.q), self.q, create_graph=True)
-
-    def __call__(self, v):
-        v = torch.as_tensor(np.asarray(v, dtype=np.float64).reshape(self.shape), dtype=self.q.dtype)
-        if not self.g.requires_grad:
-            return np.zeros(v.numel())
-        with torch.enable_grad():
-            (hv,) = torch.autograd.grad(self.g, self.q, grad_outputs=v, retain_graph=True)
-        return hv.detach().reshape(-1).cpu().to(torch.float64).numpy()
 
 
 def escape(model, q: torch.Tensor, cert: Certificate, max_angle: float = 0.3):

@@ -31,42 +31,15 @@ from .scipy_bridge import _scipy, _scipy_batch
 
 
 def _batched_one(model, q0, **kw):
-    kw.pop("coordinates", None)
-    kw.pop("memory_limit", None)
     return _unbatch(batched_lbfgs(model, q0[None], **kw))
 
 
-def _plain(fn):
-    """A method that takes neither ``coordinates`` nor ``memory_limit``."""
-    def solve(model, q0, **kw):
-        kw.pop("coordinates", None)
-        kw.pop("memory_limit", None)
-        return fn(model, q0, **kw)
-    return solve
-
-
-def _scipy_one(model, q0, **kw):
-    kw.pop("memory_limit", None)
-    return _scipy(model, q0, **kw)
-
-
-def _krylov_one(model, q0, **kw):
-    kw.pop("coordinates", None)
-    kw.pop("history_size", None)
-    return newton_krylov(model, q0, **kw)
-
-
-def _newton_one(model, q0, **kw):
-    kw.pop("coordinates", None)
-    return newton(model, q0, **kw)
-
-
-register(Method("newton", _newton_one, "damped (Levenberg-Marquardt) Newton on the assembled sparse Hessian, "
+register(Method("newton", newton, "damped (Levenberg-Marquardt) Newton on the assembled sparse Hessian, "
                 "factored directly", ("memory_limit",)))
-register(Method("lbfgs", _plain(_torch_lbfgs), "torch.optim.LBFGS with a strong-Wolfe line search"))
-register(Method("scipy", _scipy_one, "SciPy's L-BFGS-B through the torch bridge", ("coordinates",)))
+register(Method("lbfgs", _torch_lbfgs, "torch.optim.LBFGS with a strong-Wolfe line search"))
+register(Method("scipy", _scipy, "SciPy's L-BFGS-B through the torch bridge", ("coordinates",)))
 register(Method("batched", _batched_one, "the batched L-BFGS (Armijo backtracking), also for one scene"))
-register(Method("newton_krylov", _krylov_one, "trust-region Newton-Krylov: Steihaug CG on Hessian-vector "
+register(Method("newton_krylov", newton_krylov, "trust-region Newton-Krylov: Steihaug CG on Hessian-vector "
                 "products, per-filament block preconditioner; no matrix assembled", ("memory_limit",)))
 
 METHODS = names()
@@ -265,7 +238,8 @@ def auto_plan(model: Model, gtol: float) -> list[tuple[str, float]]:
 
 
 def _run(model, q0, method, kw, opts) -> Result:
-    return get(method).solve(model, q0, coordinates=opts["coordinates"], memory_limit=opts["memory_limit"], **kw)
+    m = get(method)
+    return m.solve(model, q0, **kw, **{k: opts[k] for k in m.options})
 
 
 def _remaining(kw, t0):

@@ -56,10 +56,20 @@ def distance2_colouring(adj: list[set[int]]) -> np.ndarray:
     neighbours nor share a neighbour (largest closed neighbourhood first)."""
     F = len(adj)
     closed = [adj[f] | {f} for f in range(F)]
-    two = [set().union(*(closed[g] for g in closed[f])) - {f} for f in range(F)]
-    colour = np.full(F, -1, dtype=np.int64)
-    for f in sorted(range(F), key=lambda f: -len(two[f])):
-        used = {int(colour[g]) for g in two[f] if colour[g] >= 0}
+    return greedy_colouring([set().union(*(closed[g] for g in closed[f])) - {f} for f in range(F)])
+
+
+def distance1_colouring(adj: list[set[int]]) -> np.ndarray:
+    """A greedy colouring in which neighbours differ (largest degree first):
+    enough to read each filament's own Hessian block (:mod:`.operators`)."""
+    return greedy_colouring(adj)
+
+
+def greedy_colouring(conflicts: list[set[int]]) -> np.ndarray:
+    """Colour ``f`` unlike every ``g`` in ``conflicts[f]``, most conflicts first, smallest colour free."""
+    colour = np.full(len(conflicts), -1, dtype=np.int64)
+    for f in sorted(range(len(conflicts)), key=lambda f: -len(conflicts[f])):
+        used = {int(colour[g]) for g in conflicts[f] if colour[g] >= 0}
         c = 0
         while c in used:
             c += 1

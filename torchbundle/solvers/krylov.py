@@ -28,12 +28,12 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import torch
 
-from ._track import _attach_partial, _Converged, _finish, _Tracker
+from ._track import _attach_partial, _Converged, _finish, _Tracker, accepted_step
 from .memory import MemoryGuard, MemoryLimitError, refuse_if_over
 from .operators import GRAPH_ARRAYS, BlockPreconditioner, HessianOperator
 from .result import IterationInfo, grad_rms
@@ -41,35 +41,37 @@ from .result import IterationInfo, grad_rms
 
 @dataclass
 class KrylovState:
-    """Everything one Newton-Krylov step carries to the next."""
+    """Everything one Newton-Krylov step carries to the next. ``op`` holds the
+    gradient graph at ``q`` (its energy and gradient are the state's)."""
 
     q: torch.Tensor
-    e: float
-    g: torch.Tensor
+    op: HessianOperator
     radius: float             # trust radius, in the preconditioner's norm
     prec: BlockPreconditioner
     g0_norm: float
     iteration: int = 0
-    cg_iterations: int = 0    # in all steps
-    cg_last: int = 0
+    products: int = 0         # Hessian-vector products of the steps (the blocks count their own)
     cg_after_update: int = 0  # CG iterations of the first step after the blocks were formed
     steps_since_update: int = 0
     rejected: int = 0         # steps in a row that did not lower the energy
-    op: HessianOperator | None = None
-    stats: dict = field(default_factory=dict)
+
+    @property
+    def e(self) -> float:
+        return float(self.op.energy)
+
+    @property
+    def g(self) -> torch.Tensor:
+        return self.op.gradient
 
 
-def init(model, q0: torch.Tensor, *, deadline: float | None = None) -> KrylovState:
-    """The first state at ``q0``: energy, gradient, blocks, and a trust radius
+def init(model, op: HessianOperator, *, deadline: float | None = None) -> KrylovState:
+    """The first state at ``op``'s point: the blocks there, and a trust radius
     of one preconditioned gradient step."""
-    op = HessianOperator(model, q0)
     prec = BlockPreconditioner(model)
-    prec.update(q0, deadline)
+    prec.update(op._q.detach(), deadline)
     g = op.gradient
-    z = prec.apply(g)
-    radius = math.sqrt(max(float((g * z).sum()), 0.0)) or 1.0
-    return KrylovState(q=q0.detach().clone(), e=float(op.energy), g=g, radius=radius, prec=prec,
-                       g0_norm=float(g.norm()) or 1.0, op=op)
+    radius = math.sqrt(max(float((g * prec.apply(g)).sum()), 0.0)) or 1.0
+    return KrylovState(q=op._q.detach().clone(), op=op, radius=radius, prec=prec, g0_norm=float(g.norm()) or 1.0)
 
 
 def steihaug_cg(op: HessianOperator, prec: BlockPreconditioner, g: torch.Tensor, radius: float, tol: float,
@@ -122,55 +124,44 @@ def _to_boundary(pMp, pMd, dMd, radius) -> float:
 
 
 def step(model, s: KrylovState, *, tracker: _Tracker, max_step: float, max_cg: int, refresh: int,
-         deadline: float | None, evaluate: Callable) -> KrylovState:
-    """One Newton-Krylov iteration from ``s`` (in place); raises ``_Converged`` at gtol or the time limit."""
+         deadline: float | None) -> KrylovState:
+    """One Newton-Krylov iteration from ``s`` (in place); raises ``_Converged`` at gtol or the time limit.
+
+    The trial point is evaluated by building its gradient graph: if the step
+    is taken, that graph is the next step's Hessian operator."""
     s.iteration += 1
-    if s.op is None:
-        s.op = HessianOperator(model, s.q)
     g = s.g
     gnorm = float(g.norm())
     eta = min(0.5, math.sqrt(gnorm / s.g0_norm))
     tol = max(eta * gnorm, 0.1 * tracker.gtol * math.sqrt(g.numel()))
     p, its, how = steihaug_cg(s.op, s.prec, g, s.radius, tol, max_cg, deadline)
-    s.cg_iterations += its
-    s.cg_last = its
     big = float(p.abs().max())
     if big > max_step:
         p = p * (max_step / big)
-    Hp = s.op.matvec(p)
-    pred = -(float((g * p).sum()) + 0.5 * float((p * Hp).sum()))
-    e1, g1 = evaluate(s.q + p)
-    f1 = float(e1)
-    finite = math.isfinite(f1) and bool(torch.isfinite(g1).all())
-    eps = torch.finfo(g.dtype).eps
-    noise = 100 * eps * (abs(s.e) + 1.0)
-    decrease = s.e - f1
-    ok = finite and pred > 0 and (decrease >= 0.1 * pred or (
-        pred < noise and decrease > -noise and float(g1.norm()) < gnorm))
-    if ok:
-        ratio = decrease / pred if pred > noise else 1.0
-        s.q, s.e, s.g = s.q + p, f1, g1
-        s.op = None
-        s.rejected = 0
-        if ratio > 0.75 and how in ("boundary", "negative curvature"):
-            s.radius *= 2.0
-        elif ratio < 0.25:
-            s.radius *= 0.25
-        s.steps_since_update += 1
-        if s.steps_since_update == 1:
-            s.cg_after_update = max(its, 1)
-        stale = s.steps_since_update >= refresh or (its > 2 * s.cg_after_update and its > 20)
-        if stale:
-            s.prec.update(s.q, deadline)
-            s.steps_since_update = 0
-        tracker.record(s.q, e1, g1)  # raises _Converged at gtol
-    else:
-        if finite:
+    pred = -(float((g * p).sum()) + 0.5 * float((p * s.op.matvec(p)).sum()))
+    s.products += its + 1
+    trial = HessianOperator(model, s.q + p)
+    ratio = accepted_step(s.e, float(trial.energy), trial.gradient, gnorm, pred, g.dtype)
+    if ratio is None:
+        if math.isfinite(float(trial.energy)) and bool(torch.isfinite(trial.gradient).all()):
             tracker.evals += 1
         else:
             tracker.reject()
         s.rejected += 1
         s.radius *= 0.25
+        return s
+    s.q, s.op, s.rejected = s.q + p, trial, 0
+    if ratio > 0.75 and how in ("boundary", "negative curvature"):
+        s.radius *= 2.0
+    elif ratio < 0.25:
+        s.radius *= 0.25
+    s.steps_since_update += 1
+    if s.steps_since_update == 1:
+        s.cg_after_update = max(its, 1)
+    if s.steps_since_update >= refresh or (its > 2 * s.cg_after_update and its > 20):
+        s.prec.update(s.q, deadline)
+        s.steps_since_update = 0
+    tracker.record(s.q, trial.energy, trial.gradient)  # raises _Converged at gtol
     return s
 
 
@@ -201,26 +192,19 @@ def newton_krylov(model, q0, *, gtol: float, max_iter: int, time_limit: float | 
     deadline = None if time_limit is None else t0 + time_limit
     guard = MemoryGuard(memory_limit)
     history: list = []
-    converged, message, s = False, "", None
+    converged, message, s, limited = False, "", None, False
     rejected_max = 30
-
-    def evaluate(x):
-        e, g = model.energy_and_grad(x)
-        return e.detach(), g.detach()
-
     try:
-        e, g = evaluate(q0)
-        tracker.record(q0, e, g)
-        refuse_if_over(memory_estimate(model), memory_limit, "newton_krylov")
-        guard.check()
-        if not (math.isfinite(float(e)) and bool(torch.isfinite(g).all())):
+        op = HessianOperator(model, q0.detach())
+        tracker.record(q0, op.energy, op.gradient)  # raises _Converged at once if q0 is converged already
+        if not (math.isfinite(float(op.energy)) and bool(torch.isfinite(op.gradient).all())):
             return _finish(model, tracker, q0, False, 0, t0, "non-finite start", "newton_krylov", history,
                            on_nonfinite)
-        s = init(model, q0, deadline=deadline)
+        refuse_if_over(memory_estimate(model), memory_limit, "newton_krylov")
+        s = init(model, op, deadline=deadline)
         while s.iteration < max_iter:
             guard.check()
-            step(model, s, tracker=tracker, max_step=max_step, max_cg=max_cg, refresh=refresh, deadline=deadline,
-                 evaluate=evaluate)
+            step(model, s, tracker=tracker, max_step=max_step, max_cg=max_cg, refresh=refresh, deadline=deadline)
             history.append(tracker.best_e)
             if callback is not None:
                 callback(IterationInfo(s.iteration, tracker.best_e, float(grad_rms(tracker.best_g)),
@@ -237,15 +221,14 @@ def newton_krylov(model, q0, *, gtol: float, max_iter: int, time_limit: float | 
         tracker.timed_out = True
         message = f"reached time_limit={time_limit}s ({exc})"
     except MemoryLimitError as exc:
-        message = f"stopped: {exc}"
+        message, limited = f"stopped: {exc}", True
     except KeyboardInterrupt as exc:
         _attach_partial(exc, model, tracker, q0, 0 if s is None else s.iteration, t0, "newton_krylov", history)
         raise
     it = 0 if s is None else s.iteration
     res = _finish(model, tracker, q0, converged, it, t0, message, "newton_krylov", history, on_nonfinite,
-                  hit_max_iter=it >= max_iter or "memory" in message)
+                  hit_max_iter=it >= max_iter or limited)
     res._preconditioner = None if s is None else s.prec
-    res.stats = {} if s is None else dict(cg_iterations=s.cg_iterations, preconditioner_updates=s.prec.updates,
-                                          products=s.prec.products + s.cg_iterations + 2 * it,
-                                          colours=s.prec.colours)
+    res.stats = {} if s is None else dict(cg_iterations=s.products - it, preconditioner_updates=s.prec.updates,
+                                          products=s.prec.products + s.products, colours=s.prec.colours)
     return res

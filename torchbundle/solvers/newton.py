@@ -25,7 +25,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from ._track import _attach_partial, _Converged, _finish, _Tracker
+from ._track import _attach_partial, _Converged, _finish, _Tracker, accepted_step
 from .hessian import Factor, HessianAssembler, filament_graph
 from .memory import MemoryLimitError, refuse_if_over
 from .result import IterationInfo, grad_rms
@@ -55,7 +55,6 @@ def newton(model, q0, *, gtol: float, max_iter: int, time_limit: float | None, c
     dt, dev = model.dtype, model.device
     shape = tuple(q0.shape)
     N = int(np.prod(shape))
-    eps = torch.finfo(dt).eps
     history: list = []
     q = q0.detach().clone()
     it = 0
@@ -109,13 +108,9 @@ def newton(model, q0, *, gtol: float, max_iter: int, time_limit: float | None, c
                 pt = torch.as_tensor(p.reshape(shape), dtype=dt, device=dev)
                 e1, g1 = evaluate(q + pt)
                 tracker.evals += 1
-                f1 = float(e1)
-                finite = math.isfinite(f1) and bool(torch.isfinite(g1).all())
-                noise = 100 * eps * (abs(e0) + 1.0)
-                if finite and pred > 0 and (e0 - f1 >= 0.1 * pred or (
-                        pred < noise and e0 - f1 > -noise and float(g1.norm()) < g_norm)):
+                ratio = accepted_step(e0, float(e1), g1, g_norm, pred, dt)
+                if ratio is not None:
                     accepted = True
-                    ratio = (e0 - f1) / pred if pred > noise else 1.0
                     q, e, g = q + pt, e1, g1
                     if ratio > 0.5:
                         mu = 0.0 if mu <= mu_floor * 1e3 else mu / 8.0

@@ -31,20 +31,7 @@ import time
 import numpy as np
 import torch
 
-from .hessian import filament_graph
-
-
-def distance1_colouring(adj: list[set[int]]) -> np.ndarray:
-    """A greedy colouring in which neighbours differ (largest degree first)."""
-    F = len(adj)
-    colour = np.full(F, -1, dtype=np.int64)
-    for f in sorted(range(F), key=lambda f: -len(adj[f])):
-        used = {int(colour[g]) for g in adj[f] if colour[g] >= 0}
-        c = 0
-        while c in used:
-            c += 1
-        colour[f] = c
-    return colour
+from .hessian import distance1_colouring, filament_graph
 
 
 class HessianOperator:
@@ -173,7 +160,7 @@ class BlockPreconditioner:
         self.colours = int(self.colour.max()) + 1 if self.F else 0
         self.products = 0
         self.updates = 0
-        self._V = None
+        self._V = self._w = None
         self._lifted_ok = None  # unchecked
         self.lowest = math.inf
 
@@ -226,6 +213,11 @@ class BlockPreconditioner:
         self._inv = 1.0 / mag.clamp_min(self.floor * max(top, 1e-300))
         self._V, self._w = V, w
         self.updates += 1
+
+    @property
+    def scale(self) -> float:
+        """The largest block eigenvalue in magnitude: at least every diagonal entry of ``|H|``."""
+        return float(self._w.abs().max()) if self._w.numel() else 1.0
 
     def lowest_mode(self) -> torch.Tensor:
         """The eigenvector (2, F, n) of the lowest block eigenvalue, zero outside its filament."""
@@ -331,8 +323,7 @@ def lowest_eigenpair(op: HessianOperator, prec: BlockPreconditioner | None = Non
 def _scale(op: HessianOperator, prec: BlockPreconditioner | None) -> float:
     """The Hessian's largest diagonal entry in magnitude (from the blocks when at hand)."""
     if prec is not None and prec._V is not None:
-        # diag of |B| bounds nothing exactly, but the largest block eigenvalue is >= every diagonal entry
-        return float(1.0 / prec._inv.min()) if prec._inv.numel() else 1.0
+        return prec.scale
     e0 = torch.zeros(op.size, dtype=op._q.dtype, device=op._q.device)
     e0[0] = 1.0
     return max(float(op.matvec(e0).abs().max()), 1e-300)
