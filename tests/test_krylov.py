@@ -44,6 +44,18 @@ def test_lifted_blocks_equal_the_directly_probed_blocks(kind, scaling, cut):
     assert float((lifted - direct).abs().max()) <= 1e-12 * float(direct.abs().max())
 
 
+def test_lifted_blocks_in_chunks_of_filaments_equal_them_in_one(monkeypatch):
+    import torchbundle.solvers.operators as operators
+
+    model = bundle("axisymmetric", n=7)
+    q = model.initial_state(3, 0.3)
+    prec = BlockPreconditioner(model)
+    whole, _ = lifted_blocks(model, q, prec.colour)
+    monkeypatch.setattr(operators, "CONGRUENCE_MEMORY", 1)  # one filament a chunk
+    chunked, _ = lifted_blocks(model, q, prec.colour)
+    torch.testing.assert_close(chunked, whole, rtol=0, atol=1e-14 * float(whole.abs().max()))
+
+
 def test_blocks_are_the_diagonal_blocks_of_the_dense_hessian():
     model = bundle("cartesian", n=4)
     q = model.initial_state(1, 0.2)

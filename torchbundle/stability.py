@@ -6,9 +6,10 @@ the Hessian ``H = ∂²E/∂q²`` is positive definite. The lowest eigenpairs of
 only, docs/model.md's energy is never differentiated by hand); for a large model
 the dense Hessian is never formed: SciPy's ``eigsh`` (ARPACK Lanczos,
 ``which="SA"``) works on a :class:`scipy.sparse.linalg.LinearOperator`.
-(LOBPCG was tried and dropped: without a preconditioner it did not reach
-even 1e-1 accuracy in 500 iterations on a pinned filament, whose penalty
-``C3`` makes H badly conditioned.)
+(LOBPCG without a preconditioner did not reach even 1e-1 accuracy in 500
+iterations on a pinned filament, whose penalty ``C3`` makes H badly
+conditioned; with the per-filament blocks as preconditioner it is the
+default above ``max_dense``.)
 
 The eigenvectors, shaped like ``q``, are the buckling modes. A critical load
 is where the lowest eigenvalue crosses zero (:func:`critical_load`).
@@ -31,7 +32,7 @@ from ._checks import check_number, check_real
 from .model import Model
 from .solvers.operators import HessianOperator  # noqa: F401  tb.stability.HessianOperator: one builder of H v
 
-EIG_METHODS = ("auto", "dense", "eigsh")
+EIG_METHODS = ("auto", "dense", "eigsh", "lobpcg")
 
 
 @dataclass
@@ -72,7 +73,7 @@ def _check(model, q, batch_ok=True):
 
 
 def lowest_eigenvalues(model: Model, q: torch.Tensor | None = None, k: int = 1, *, method: str = "auto",
-                       tol: float = 1e-10, max_dense: int = 600, max_iter: int | None = None,
+                       tol: float = 1e-10, max_dense: int = 128, max_iter: int | None = None,
                        seed: int = 0) -> Eigen:
     """The ``k`` lowest eigenvalues of the Hessian of ``model.energy`` at ``q``, and their modes.
 
@@ -84,9 +85,11 @@ def lowest_eigenvalues(model: Model, q: torch.Tensor | None = None, k: int = 1, 
         k: how many eigenpairs (``1 <= k < N``, ``N = 2 F n``).
         method: ``"dense"`` (form H from N products and ``torch.linalg.eigh``:
             exact, small models only), ``"eigsh"`` (ARPACK Lanczos on a
-            LinearOperator, ``which="SA"``) or ``"auto"``
-            (dense if ``N <= max_dense``, else eigsh). The Hessian is formed
-            densely only by ``"dense"``.
+            LinearOperator, ``which="SA"``), ``"lobpcg"`` (LOBPCG preconditioned
+            by the per-filament Hessian blocks, :mod:`torchbundle.solvers.operators`)
+            or ``"auto"`` (dense if ``N <= max_dense``, else lobpcg, the
+            fastest of the three from N ~ 300 up: docs/solvers.md,
+            "Eigenvalues"). The Hessian is formed densely only by ``"dense"``.
         tol: relative tolerance of the iterative methods.
         max_dense: the largest N that ``"auto"`` solves densely.
         max_iter: iteration limit of the iterative methods (SciPy's default if None).
@@ -119,16 +122,33 @@ def lowest_eigenvalues(model: Model, q: torch.Tensor | None = None, k: int = 1, 
         raise ValueError("the model has batched coefficients: pass q of shape (S, 2, F, n), or use model.select(s)")
     op = HessianOperator(model, q)
     if method == "auto":
-        method = "dense" if N <= max_dense else "eigsh"
+        method = "dense" if N <= max_dense else "lobpcg"
     if method == "dense":
         w, v = torch.linalg.eigh(op.dense())
         w, v = w[:k], v[:, :k].T
+    elif method == "lobpcg":
+        w, v = _lobpcg(model, q, op, k, tol, max_iter, seed)
     else:
         w, v = _iterative(op, k, method, tol, max_iter, seed)
     v = v / torch.linalg.vector_norm(v, dim=1, keepdim=True)
     big = v.abs().argmax(dim=1)
     v = v * torch.sign(v[torch.arange(k), big])[:, None]
     return Eigen(w.to(model.dtype), v.reshape((k,) + model.state_shape).to(model.dtype), method, op.products)
+
+
+def _lobpcg(model, q, op: HessianOperator, k: int, tol: float, max_iter, seed: int):
+    """LOBPCG preconditioned by the per-filament blocks (:mod:`torchbundle.solvers.operators`),
+    to a residual ``tol`` times the Hessian's scale; a residual above it raises."""
+    from .solvers.operators import BlockPreconditioner, lowest_eigenpairs
+
+    prec = BlockPreconditioner(model)
+    prec.update(q)
+    max_iter = 500 if max_iter is None else max_iter
+    w, V, res, its = lowest_eigenpairs(op, prec, k, tol=tol, max_iter=max_iter, seed=seed)
+    if float(res.max()) > 10 * tol * prec.scale:
+        raise RuntimeError(f"lobpcg did not converge to tol={tol} in max_iter={max_iter} (residual "
+                           f"{float(res.max()):.2e} against {tol * prec.scale:.2e}); raise max_iter or tol")
+    return torch.as_tensor(w), torch.as_tensor(V.T.copy())
 
 
 def _iterative(op: HessianOperator, k: int, method: str, tol: float, max_iter, seed: int):

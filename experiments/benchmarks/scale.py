@@ -14,10 +14,14 @@ the status, the lowest eigenvalue and the peak resident memory.
        radius 4.5, length 2) at n = 24 under an axial load N_x = 0.3 and a
        radial pinch N_p = 0.05;
 (t)    the 15 thesis scenes at n = 12 to 1e-8: auto (newton_krylov) against
-       --old (the assembled Newton, or L-BFGS then Newton, as auto chose before).
+       auto as it was before issue 21 (the assembled Newton, or L-BFGS then
+       Newton), imported from --old-tree, a checkout of that commit;
+(f)    the first solve of each thesis scene in a fresh process to 1e-5: auto
+       (certified) against eager torch L-BFGS (uncertified, as before).
 
-    OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 python experiments/benchmarks/scale.py [--cases n w hex t] \\
-        [--quick] [--method auto]
+    git worktree add --detach ../old 6a513e0   # auto before issue 21, for (t)
+    OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 python experiments/benchmarks/scale.py [--cases n w hex t f] \\
+        [--old-tree ../old] [--quick] [--method auto]
 
 writes results/scale.json (resumable: a case already there is skipped) and
 results/scale.png (time and peak memory against the unknowns, log-log, with
@@ -51,17 +55,21 @@ with initialize_config_dir(config_dir=str(cli.CONF_DIR), version_base=None):
 model = cli.build_model(cfg)
 t_build = time.perf_counter() - t0
 q0 = model.initial_state(int(cfg.seed), float(cfg.solver.amplitude))
-from torchbundle.solvers.memory import rss
-baseline = rss()
+def status_kb(key):  # read here, not from torchbundle: --old-tree's has no memory module
+    for line in open("/proc/self/status"):
+        if line.startswith(key + ":"):
+            return int(line.split()[1]) * 1024
+baseline = status_kb("VmRSS")
+open("/proc/self/clear_refs", "w").write("5")
 t = time.perf_counter()
 res = tb.minimize(model, q0, method=spec["method"], gtol=spec["gtol"], max_iter=100000,
-                  time_limit=spec.get("time_limit"), on_nonfinite="return")
+                  time_limit=spec.get("time_limit"), on_nonfinite="return", certify=spec.get("certify", True))
 wall = time.perf_counter() - t
 print(json.dumps(dict(N=int(q0.numel()), F=model.lattice.num_filaments, n=model.lattice.n, wall_s=wall,
                       build_s=t_build, import_s=t0 - t_import, status=res.status, stages=res.stages,
                       energy=float(res.energy), grad_rms=float(res.grad_rms), iterations=int(res.iterations),
                       min_eigenvalue=None if res.min_eigenvalue is None else float(res.min_eigenvalue),
-                      peak_memory_gb=None if res.peak_memory is None else res.peak_memory / 2**30,
+                      peak_memory_gb=status_kb("VmHWM") / 2**30,
                       baseline_gb=None if baseline is None else baseline / 2**30,
                       message=res.message, stats=getattr(res, "stats", {}))))
 """
@@ -82,19 +90,27 @@ def cases(which, quick, method, old):
         out.append((f"hex/{rings}rings/n={n}", ["lattice=hexagonal", f"lattice.rings={rings}", f"lattice.n={n}",
                                                   "lattice.length=2.0", "loads.nx=0.3", "loads.np=0.05"],
                     method))
-    if "t" in which:
-        conf = pathlib.Path(__file__).resolve().parents[2] / "torchbundle" / "conf" / "experiment" / "thesis"
-        names = sorted(p.stem for p in conf.glob("*.yaml"))
-        for name in names[:3] if quick else names:
+    conf = pathlib.Path(__file__).resolve().parents[2] / "torchbundle" / "conf" / "experiment" / "thesis"
+    names = sorted(p.stem for p in conf.glob("*.yaml"))[:3 if quick else None]
+    if "t" in which:  # to gtol 1e-8, certified: auto now against auto as it was (--old-tree)
+        for name in names:
             for m in (method, old):
                 out.append((f"t/{name}/{m}", [f"experiment=thesis/{name}"], m))
+    if "f" in which:  # the first solve in a fresh process, to gtol 1e-5: auto against eager torch L-BFGS
+        for name in names:
+            for m in (method, "lbfgs"):
+                out.append((f"f/{name}/{m}", [f"experiment=thesis/{name}"], m))
     return out
 
 
-def run_case(overrides, method, gtol, time_limit=None) -> dict:
-    spec = json.dumps(dict(overrides=overrides, method=method, gtol=gtol, time_limit=time_limit))
+def run_case(overrides, method, gtol, time_limit=None, certify=True, tree=None) -> dict:
+    """One case in a fresh process; ``tree``: a checkout whose ``torchbundle`` it imports instead."""
+    spec = json.dumps(dict(overrides=overrides, method=method, gtol=gtol, time_limit=time_limit, certify=certify))
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    p = subprocess.run([sys.executable, "-c", ONE, spec], capture_output=True, text=True, env=env)
+    if tree is not None:
+        env["PYTHONPATH"] = str(tree)
+    p = subprocess.run([sys.executable, "-c", ONE, spec], capture_output=True, text=True, env=env,
+                       cwd=tree)  # python -c puts the working folder first on sys.path
     if p.returncode != 0:
         return dict(error=p.stderr[-2000:], returncode=p.returncode)
     return json.loads(p.stdout.strip().splitlines()[-1])
@@ -136,6 +152,8 @@ def plot(rows: dict, path: pathlib.Path) -> dict:
     axes[0].set_title("solve + certificate wall time"), axes[0].set_ylabel("s")
     axes[1].set_title("peak memory of the solve, above the process's before it", fontsize=10), axes[1].set_ylabel("GiB")
     for ax in axes:
+        if not ax.lines:
+            continue
         lo, hi = ax.get_xlim()
         y0 = ax.get_ylim()[0]
         ax.loglog([lo, hi], [y0 * 1.5, y0 * 1.5 * hi / lo], "k:", lw=0.8, label="slope 1 (linear in N)")
@@ -149,9 +167,14 @@ def plot(rows: dict, path: pathlib.Path) -> dict:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--cases", nargs="+", default=["n", "w", "hex", "t"])
+    ap.add_argument("--cases", nargs="+", default=["n", "w", "hex", "t", "f"])
     ap.add_argument("--method", default="auto")
-    ap.add_argument("--old", default="newton", help="the thesis scenes' comparison method")
+    ap.add_argument("--old", default="auto@old", help="the thesis scenes' comparison: a method, or auto@old "
+                    "for auto as --old-tree has it")
+    ap.add_argument("--old-tree", default=None, help="a checkout of the commit before issue 21 (git worktree add "
+                    "--detach ../old 6a513e0), for --old auto@old")
+    ap.add_argument("--hex-time-limit", type=float, default=900.0, help="the fascicle's time limit, s (the target: "
+                    "15 minutes)")
     ap.add_argument("--gtol", type=float, default=1e-7)
     ap.add_argument("--quick", action="store_true", help="the smallest case of each family (a smoke test)")
     ap.add_argument("--out", default=str(OUT))
@@ -161,8 +184,16 @@ def main():
     for key, overrides, method in cases(args.cases, args.quick, args.method, args.old):
         if key in rows and "error" not in rows[key]:
             continue
-        gtol = 1e-8 if key.startswith("t/") else args.gtol
-        rows[key] = dict(run_case(overrides, method, gtol), overrides=overrides, method=method, gtol=gtol)
+        gtol = {"t": 1e-8, "f": 1e-5}.get(key.split("/")[0], args.gtol)
+        old_tree = method.endswith("@old")
+        if old_tree and not args.old_tree:
+            raise SystemExit("--old auto@old needs --old-tree (a checkout of the commit before issue 21)")
+        run_method = method.split("@")[0]
+        rows[key] = dict(run_case(overrides, run_method, gtol,
+                                  time_limit=args.hex_time_limit if key.startswith("hex/") else None,
+                                  certify=not (key.startswith("f/") and run_method == "lbfgs"),
+                                  tree=args.old_tree if old_tree else None),
+                         overrides=overrides, method=method, gtol=gtol)
         print(key, json.dumps({k: rows[key].get(k) for k in ("N", "wall_s", "status", "peak_memory_gb", "error")}),
               flush=True)
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -36,9 +36,8 @@ from .operators import BlockPreconditioner, HessianOperator, lowest_eigenpair
 
 
 # Above this many products x unknowns an assembled Hessian (and its
-# factorisation) costs more than the matrix-free certificate: fig8_3 at
-# n = 24 (1.9e6) took 7.7 s and 3.4 GB assembled against 2.0 s and 0.4 GB
-# matrix-free (docs/solvers.md, "Scale"). The same line as auto's.
+# factorisation) costs more than the matrix-free certificate (measured in
+# docs/solvers.md, "Scale"). The same line as auto's.
 ASSEMBLY_WORK = 50_000
 EIG_RTOL = 1e-8      # stable: lowest eigenvalue > -EIG_RTOL x the Hessian's scale
 LOBPCG_RTOL = 1e-6   # the matrix-free certificate's residual, relative to the Hessian's scale

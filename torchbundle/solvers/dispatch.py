@@ -215,13 +215,11 @@ def _implicit(model, q0, kw) -> Result:
 
 
 # -- auto -------------------------------------------------------------------
-# Measured in docs/solvers.md ("Scale", "When each method is chosen"): a
-# Newton step on the assembled Hessian costs its assembly (colours x 2n
+# A Newton step on the assembled Hessian costs its assembly (colours x 2n
 # products of N numbers) and its factorisation; a Newton-Krylov step costs
-# ~10-50 products and no matrix. On single filaments the assembled Newton is
-# faster up to n ~ 64-128 (n = 64: 0.07 s against 0.08 s; n = 128: 0.33 s
-# against 0.12 s, gtol 1e-8); on every bundle of the thesis Newton-Krylov is
-# (median 2.8 s against 6.9 s on 14 thesis scenes at gtol 1e-8).
+# ~10-50 products and no matrix. The crossover, measured in docs/solvers.md
+# ("auto"): single filaments up to n ~ 64-128 favour the assembled Newton,
+# every bundle of the thesis Newton-Krylov.
 NEWTON_WORK = 50_000  # products x unknowns of one assembly: below it, the assembled Newton
 
 

@@ -12,8 +12,8 @@ a minimum). A step is taken when the energy falls by at least a tenth of
 the model's prediction; the radius grows after good steps and shrinks
 after bad ones.
 
-Cost per step: one graph, and as many products as CG iterations (about 50
-with the blocks, at any n; docs/solvers.md, "Scale"), each about one
+Cost per step: one graph, and as many products as CG iterations (a number
+that does not grow with n; docs/solvers.md, "Scale"), each about one
 gradient evaluation. The blocks are formed from ``colours x 2n`` batched
 products; they are a preconditioner, so they are reused while they work and
 formed again when CG starts to need more than twice the iterations it took

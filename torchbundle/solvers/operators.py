@@ -14,14 +14,12 @@ solver and certificate shares.
 * :func:`lowest_eigenpair` -- the lowest eigenvalue by LOBPCG on those
   products, preconditioned by the blocks.
 
-Why the blocks (docs/solvers.md, "Scale"): in angle coordinates a
-filament's nodes are cumulative sums of its edges, so its own block of
-``H`` is dense and carries the stiff part (bending, the clamp, the pull of
-the neighbours' springs on every node after an edge); filaments couple only
-to their lattice neighbours. With the blocks inverted, conjugate gradients
-need about 50 products at fig8_3's minimum at every n (52 at n = 12, 24 and
-48), against 390-932 without (issue 21's probe), and a block costs
-``(2n)^3/3`` flops to factor, ``F (2n)^2`` memory in all.
+Why the blocks: in angle coordinates a filament's nodes are cumulative
+sums of its edges, so its own block of ``H`` is dense and carries the stiff
+part (bending, the clamp, the pull of the neighbours' springs on every node
+after an edge); filaments couple only to their lattice neighbours. With the
+blocks inverted, conjugate gradients need a number of products that does
+not grow with n (docs/solvers.md, "Scale").
 """
 from __future__ import annotations
 
@@ -94,14 +92,11 @@ class HessianOperator:
 
 
 # A double-backward graph of the energy holds about this many arrays of the
-# state's size per scene of the batch (measured on the thesis bundles: the
-# peak of a batch of P products grows by ~60 N float64 numbers per product).
+# state's size per scene of the batch (an estimate, for bounding memory).
 GRAPH_ARRAYS = 64
 # Bytes one chunk of batched products may hold. Small on purpose: a batch
-# gains only while its arrays stay in cache (the 5 x 15 bundle: 0.49 s for
-# the blocks in chunks of 16 at n = 12, but 2.2 s in chunks of 1 against
-# 6.2 s in chunks of 16 at n = 48), and a chunk is the granularity at which
-# the time limit is checked.
+# gains only while its arrays stay in cache (docs/solvers.md, "Scale"), and a
+# chunk is the granularity at which the time limit is checked.
 PRODUCT_MEMORY = 8 * 2**20
 
 
@@ -257,21 +252,34 @@ class BlockPreconditioner:
 def lowest_eigenpair(op: HessianOperator, prec: BlockPreconditioner | None = None, *, k: int = 2,
                      tol: float = 1e-6, max_iter: int = 300, v0: torch.Tensor | None = None,
                      deadline: float | None = None, seed: int = 0):
-    """The lowest eigenvalue of ``H`` and its eigenvector, by LOBPCG (SciPy)
-    on Hessian-vector products, preconditioned by the blocks.
-
-    ``k`` vectors are iterated (two by default: a degenerate pair, the
+    """The lowest eigenvalue of ``H`` and its eigenvector (:func:`lowest_eigenpairs`
+    with a block of ``k`` vectors: two by default, since a degenerate pair, the
     buckling mode in two planes, converges faster as a block). Returns
-    ``(lam, vec, residual, iterations)`` with ``residual = ||H v - lam v||``
-    for the unit vector ``v``: ``lam`` is a Rayleigh quotient, so
-    ``lambda_min <= lam`` always, and some eigenvalue lies within
-    ``residual`` of ``lam``. ``tol`` is that residual relative to the
-    Hessian's scale (its largest diagonal entry, estimated from the blocks
-    or a probe). Raises :class:`TimeoutError` once ``deadline`` has passed."""
+    ``(lam, vec, residual, iterations)``: ``lam`` is a Rayleigh quotient, so
+    ``lambda_min <= lam`` always, and some eigenvalue lies within ``residual``
+    of it."""
+    w, V, res, its = lowest_eigenpairs(op, prec, 1, block=k, tol=tol, max_iter=max_iter, v0=v0,
+                                       deadline=deadline, seed=seed)
+    return float(w[0]), V[:, 0], float(res[0]), its
+
+
+def lowest_eigenpairs(op: HessianOperator, prec: BlockPreconditioner | None = None, k: int = 1, *,
+                      block: int | None = None, tol: float = 1e-6, max_iter: int = 300,
+                      v0: torch.Tensor | None = None, deadline: float | None = None, seed: int = 0):
+    """The ``k`` lowest eigenpairs of ``H`` by LOBPCG (SciPy) on Hessian-vector
+    products, preconditioned by the blocks, iterating ``block >= k`` vectors
+    (default ``k + 1``).
+
+    Returns ``(w, V, residuals, iterations)``: ``w`` (k,) ascending Rayleigh
+    quotients, ``V`` (N, k) unit vectors, ``residuals[i] = ||H v_i - w_i v_i||``.
+    ``tol`` is the residual LOBPCG aims at, relative to the Hessian's scale
+    (its largest block eigenvalue, or a probe's largest entry). Raises
+    :class:`TimeoutError` once ``deadline`` has passed."""
     from scipy.sparse.linalg import LinearOperator, lobpcg
 
     N = op.size
-    k = max(1, min(k, N - 1)) if N > 1 else 1
+    block = max(k + 1, 2) if block is None else max(block, k)
+    block = max(1, min(block, N - 1)) if N > 1 else 1
     dt = op._q.dtype
 
     def mv(x):
@@ -284,6 +292,10 @@ def lowest_eigenpair(op: HessianOperator, prec: BlockPreconditioner | None = Non
             out[:, j] = op.matvec(torch.from_numpy(np.ascontiguousarray(cols[:, j])).to(dt)).cpu().double().numpy()
         return out.reshape(x.shape)
 
+    if N <= 5 * block:  # LOBPCG needs N well above the block size: tiny problems densely
+        H = mv(np.eye(N))
+        w, V = np.linalg.eigh(0.5 * (H + H.T))
+        return w[:k], V[:, :k], np.zeros(k), 1
     A = LinearOperator((N, N), matvec=mv, matmat=mv, dtype=np.float64)
     M = None
     if prec is not None and prec._V is not None:
@@ -298,13 +310,9 @@ def lowest_eigenpair(op: HessianOperator, prec: BlockPreconditioner | None = Non
 
         M = LinearOperator((N, N), matvec=pv, matmat=pv, dtype=np.float64)
     rng = np.random.default_rng(seed)
-    X = rng.standard_normal((N, k))
+    X = rng.standard_normal((N, block))
     if v0 is not None:
         X[:, 0] = v0.detach().reshape(-1).cpu().double().numpy()
-    if N <= 5 * k:  # LOBPCG needs N well above the block size: tiny problems densely
-        H = mv(np.eye(N))
-        w, V = np.linalg.eigh(0.5 * (H + H.T))
-        return float(w[0]), V[:, 0], 0.0, 1
     scale = _scale(op, prec)
     import warnings
 
@@ -312,12 +320,12 @@ def lowest_eigenpair(op: HessianOperator, prec: BlockPreconditioner | None = Non
         warnings.simplefilter("ignore", UserWarning)
         w, V, hist = lobpcg(A, X, M=M, largest=False, tol=tol * scale, maxiter=max_iter,
                             retResidualNormsHistory=True)
-    j = int(np.argmin(w))
-    v = V[:, j] / np.linalg.norm(V[:, j])
-    Av = mv(v)
-    lam = float(v @ Av)
-    res = float(np.linalg.norm(Av - lam * v))
-    return lam, v, res, len(hist)
+    order = np.argsort(w)[:k]
+    V = V[:, order] / np.linalg.norm(V[:, order], axis=0)
+    AV = mv(V)
+    lam = np.einsum("ij,ij->j", V, AV)
+    res = np.linalg.norm(AV - V * lam, axis=0)
+    return lam, V, res, len(hist)
 
 
 def _scale(op: HessianOperator, prec: BlockPreconditioner | None) -> float:
@@ -458,14 +466,29 @@ def _tangent_derivatives(q, lam):
     return T.detach().permute(2, 3, 0, 1), D.permute(2, 3, 1, 0)
 
 
+CONGRUENCE_MEMORY = 64 * 2**20  # bytes of the temporaries W and A W a chunk of filaments may hold
+
+
 def _congruence(A, T):
     """``W^T A W`` per filament, (F, n, 2, n, 2), with W the leaves' Jacobian in the angles:
-    W[(k, q), (s, ·)] = δ_ks I, W[(k, t), (s, ·)] = δ_ks T_k, W[(k, c), (s, ·)] = T_s [s <= k] (c: the cumulative sum)."""
+    W[(k, q), (s, ·)] = δ_ks I, W[(k, t), (s, ·)] = δ_ks T_k, W[(k, c), (s, ·)] = T_s [s <= k] (c: the cumulative sum).
+
+    ``A W`` is dense in s (through the cumulative part); ``W^T (A W)`` is then
+    read off its three parts without a dense product: the q part directly,
+    the t part through ``T_s``, the cumulative part through ``T_s`` and a sum
+    over ``k >= s``, so a block costs O(n^2), not O(n^3). Filaments are taken
+    in chunks whose temporaries stay within ``CONGRUENCE_MEMORY``."""
+    F, n = T.shape[0], T.shape[1]
+    per = 2 * LEAVES * n * 2 * n * T.element_size()  # W and A W of one filament
+    chunk = max(1, CONGRUENCE_MEMORY // per)
+    return torch.cat([_congruence_chunk(A[f:f + chunk], T[f:f + chunk]) for f in range(0, F, chunk)])
+
+
+def _congruence_chunk(A, T):
     F, n = T.shape[0], T.shape[1]
     dt = T.dtype
     eye = torch.eye(2, dtype=dt, device=T.device).expand(F, n, 2, 2)
-    # W as (F, k, leaf, s, α): dense in s only through the cumulative x part
-    W = torch.zeros((F, n, LEAVES, n, 2), dtype=dt, device=T.device)
+    W = torch.zeros((F, n, LEAVES, n, 2), dtype=dt, device=T.device)  # (F, k, leaf, s, α)
     idx = torch.arange(n, device=T.device)
     W[:, idx, :2, idx, :] = eye.permute(1, 0, 2, 3)
     W[:, idx, 2:5, idx, :] = T.permute(1, 0, 2, 3)
@@ -478,12 +501,7 @@ def _congruence(A, T):
         if hi <= lo:
             continue
         Z[:, lo + d:hi + d] += torch.einsum("fkba,fkasz->fkbsz", A[:, lo:hi, d + BAND], W[:, lo:hi])
-    return _wtz(W, Z)
-
-
-def _wtz(W, Z):
-    """``Σ_{k, a} W[f, k, a, s, α] Z[f, k, a, u, β]`` -> (F, s, α, u, β)."""
-    F, n = W.shape[0], W.shape[1]
-    Wm = W.reshape(F, n * LEAVES, 2 * n)
-    Zm = Z.reshape(F, n * LEAVES, 2 * n)
-    return (Wm.transpose(-1, -2) @ Zm).reshape(F, n, 2, n, 2)
+    del W
+    # W^T Z: [s, α | u, β] = Zq[s, α] + Σ_c T_s[c, α] (Zt[s, c] + Σ_{k >= s} Zc[k, c])
+    tail = torch.flip(torch.cumsum(torch.flip(Z[:, :, 5:], (1,)), 1), (1,))
+    return Z[:, :, :2] + torch.einsum("fsca,fscub->fsaub", T, Z[:, :, 2:5] + tail)
