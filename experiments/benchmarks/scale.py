@@ -127,6 +127,7 @@ def plot(rows: dict, path: pathlib.Path) -> dict:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
 
     fits = {}
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
@@ -158,6 +159,7 @@ def plot(rows: dict, path: pathlib.Path) -> dict:
         y0 = ax.get_ylim()[0]
         ax.loglog([lo, hi], [y0 * 1.5, y0 * 1.5 * hi / lo], "k:", lw=0.8, label="slope 1 (linear in N)")
         ax.set_xlabel("unknowns N"), ax.grid(True, which="both", alpha=0.3), ax.legend(fontsize=8)
+        ax.xaxis.set_minor_formatter(NullFormatter())  # the minor labels overlap on decades this short
     fig.suptitle("newton_krylov, certified, 1 thread (red x: not a certified minimum); fitted exponents "
                  + ", ".join(f"{k} {v}" for k, v in fits.items()), fontsize=8)
     fig.tight_layout()

@@ -36,6 +36,7 @@ from typing import Callable
 import torch
 
 from .._checks import check_number
+from .lbfgs import BATCHED_FIRST_STEP, CURVATURE_RTOL, STALL_ITERATIONS
 from .result import IterationInfo, NonFiniteError, Result
 
 STATUS = {0: "running", 1: "converged", 2: "stalled (no decrease; gradient RMS above gtol)", 3: "reached max_iter",
@@ -146,7 +147,7 @@ class BatchedLBFGSState:
 
 
 def lbfgs_fns(fg_all: Callable, fg: Callable, *, gtol: float, history_size: int = 10, c1: float = 1e-4,
-              max_backtracks: int = 40, patience: int = 30, max_iter: int = 10000):
+              max_backtracks: int = 40, patience: int = STALL_ITERATIONS, max_iter: int = 10000):
     """``(init_fn, apply_fn)`` of the batched L-BFGS.
 
     ``fg_all(x) -> (f, g)`` evaluates every scene at ``x`` (S, N);
@@ -185,7 +186,7 @@ def lbfgs_fns(fg_all: Callable, fg: Callable, *, gtol: float, history_size: int 
         active = status == 0
         tiny = torch.finfo(dt).tiny
         # No curvature pair yet: a steepest-descent step of at most 0.1 rad.
-        gamma0 = torch.clamp(0.1 / g.abs().amax(1).clamp_min(tiny), max=1.0)
+        gamma0 = torch.clamp(BATCHED_FIRST_STEP / g.abs().amax(1).clamp_min(tiny), max=1.0)
         d = _two_loop(g, Sh, Yh, rho, ptr, torch.where(cnt > 0, gamma, gamma0))
         gd = (g * d).sum(1)
         bad = active & ~(gd < 0)
@@ -229,7 +230,7 @@ def lbfgs_fns(fg_all: Callable, fg: Callable, *, gtol: float, history_size: int 
         y = g_new - g
         sy = (s_ * y).sum(1)
         yy = (y * y).sum(1)
-        store = moved & (sy > 1e-12 * torch.sqrt((s_ * s_).sum(1) * yy))
+        store = moved & (sy > CURVATURE_RTOL * torch.sqrt((s_ * s_).sum(1) * yy))
         if bool(store.any()):
             Sh[ptr] = s_
             Yh[ptr] = y
@@ -254,7 +255,7 @@ def lbfgs_fns(fg_all: Callable, fg: Callable, *, gtol: float, history_size: int 
 
 
 def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, history_size=10, callback=None,
-                  on_nonfinite="raise", c1=1e-4, max_backtracks=40, patience=30, subset=None, chunk=None) -> Result:
+                  on_nonfinite="raise", c1=1e-4, max_backtracks=40, patience=STALL_ITERATIONS, subset=None, chunk=None) -> Result:
     """Minimise each scene of ``q0`` (S, 2, F, n) independently. See :func:`torchbundle.minimize`.
 
     ``subset``: evaluate only the scenes still searching (default: yes, when

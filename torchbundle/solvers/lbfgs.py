@@ -132,10 +132,25 @@ def _torch_lbfgs(model, q0, *, gtol, max_iter, time_limit, history_size, callbac
                    hit_max_iter=n_iter() >= max_iter)
 
 
-# The polish stops after this many iterations that leave the best state as it
-# was (the energy within its resolution and no smaller gradient): at the
-# float floor each further step only trades one rounding for another.
+# Shared by the two hand-written L-BFGS loops (this module's polish and
+# :mod:`.batched`):
+# * a curvature pair (s, y) is stored only when s.y > CURVATURE_RTOL |s| |y|
+#   (a pair of almost no curvature would make the inverse-Hessian estimate
+#   blow up along s);
+# * a solve stops after STALL_ITERATIONS iterations without progress: the
+#   polish when the best state stays as it was (the energy within its
+#   resolution and no smaller gradient), the batched loop when the energy
+#   falls by less than 1e-14 of itself; at the float floor each further step
+#   only trades one rounding for another.
+# Their first steps differ on purpose: the polish starts at a converged
+# L-BFGS state, near the float floor, so its steepest-descent step moves no
+# angle more than POLISH_FIRST_STEP; the batched loop starts from a random
+# state, where BATCHED_FIRST_STEP lets the line search find the scale in a
+# few backtracks.
+CURVATURE_RTOL = 1e-10
 STALL_ITERATIONS = 30
+POLISH_FIRST_STEP = 1e-2   # rad
+BATCHED_FIRST_STEP = 0.1   # rad
 
 
 def _usable(g) -> bool:
@@ -185,7 +200,7 @@ def _polish(model, tracker, max_iter, history_size, callback, history, count, t0
         x1, e1, g1 = step
         s, y = (x1 - x).reshape(-1), (g1 - g).reshape(-1)
         sy = float(s @ y)
-        if sy > 1e-10 * float(s.norm() * y.norm()):
+        if sy > CURVATURE_RTOL * float(s.norm() * y.norm()):
             S.append(s)
             Y.append(y)
             if len(S) > history_size:
@@ -210,7 +225,7 @@ def _direction(g, S, Y):
     rad at the unit step (the line search's secant then finds the length)."""
     q = g.reshape(-1).clone()
     if not S:
-        return (-min(1.0, 1e-2 / max(float(q.abs().max()), 1e-300)) * q).reshape(g.shape)
+        return (-min(1.0, POLISH_FIRST_STEP / max(float(q.abs().max()), 1e-300)) * q).reshape(g.shape)
     alphas = []
     for s, y in zip(reversed(S), reversed(Y)):
         a = float(s @ q) / float(s @ y)
