@@ -55,6 +55,7 @@ BAD = [
     ("solver.gtol=-1", "solver.gtol: must be a finite number > 0, got -1"),
     ("solver.max_iter=0", "solver.max_iter: must be an integer >= 1, got 0"),
     ("solver.time_limit=-5", "solver.time_limit: must be a finite number > 0 or null, got -5"),
+    ("solver.memory_limit=-1", "solver.memory_limit: must be a finite number >= 0 or null, got -1"),
     ("solver.coordinates=joints", "solver.coordinates: joints is supported by solver.method=scipy only"),
     ("solver.amplitude=-0.1", "solver.amplitude: must be a finite number >= 0, got -0.1"),
     ("solver.amplitude=nan", "solver.amplitude: must be a finite number >= 0, got nan"),
@@ -435,6 +436,24 @@ def test_full_disk_during_a_run_is_one_line(tmp_path, monkeypatch, capsys):
     assert f"torchbundle: error: cannot write {tmp_path / 'run' / 'result.npz'}: No space left" in err
     assert len(err.strip().splitlines()) == 1
     assert tbio  # the library's writer was the one replaced
+
+
+# -- issue 21: a run past its memory limit, and the peak it reports ----------
+def test_a_run_past_its_memory_limit_says_so_in_status_log_and_summary(tmp_path, caplog):
+    cfg = make_cfg(*TINY, "solver.memory_limit=0.001")  # GiB: far below what the process holds
+    with caplog.at_level(logging.INFO, logger="torchbundle"):
+        s = cli.run(cfg, outdir=tmp_path)
+    assert s["status"] == "not_converged" and "memory_limit" in s["message"]
+    last = caplog.records[-1]
+    assert last.levelno == logging.WARNING and "did not converge" in last.getMessage()
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    assert on_disk["status"] == "not_converged" and "memory_limit" in on_disk["message"]
+    assert on_disk["peak_memory_gb"] > 0.01
+
+
+def test_summary_reports_the_solves_peak_memory(tmp_path):
+    s = cli.run(make_cfg(*TINY), outdir=tmp_path)
+    assert s["status"] == "converged" and 0.01 < s["peak_memory_gb"] < 64
 
 
 # -- issue 12: status, warning, resume ----------------------------------------

@@ -697,6 +697,8 @@ def _status_warning(status, stable, min_eig, result) -> str | None:
     if not isinstance(status, list):
         if status == "saddle":
             return f"the solve ended at a saddle, not a minimum (lowest Hessian eigenvalue {_fmt(min_eig)})"
+        if status == "converged_uncertified":
+            return f"the solve converged but is not certified a minimum: {result.message}"
         return f"the solve did not converge: {result.message}"
     return f"{len(bad)} of {len(statuses)} scenes did not end at a converged minimum: " + ", ".join(
         f"scene {i} {statuses[i]}" for i in bad[:8]) + (" ..." if len(bad) > 8 else "")

@@ -37,8 +37,9 @@ from .operators import BlockPreconditioner, HessianOperator, lowest_eigenpair
 
 # Above this many products x unknowns an assembled Hessian (and its
 # factorisation) costs more than the matrix-free certificate (measured in
-# docs/solvers.md, "Scale"). The same line as auto's.
-ASSEMBLY_WORK = 50_000
+# docs/solvers.md, "Scale": the assembled one wins up to ~4e5, as on the
+# thesis's 5 x 5 and 5 x 15 bundles at n = 12; the matrix-free one from ~1.5e6).
+ASSEMBLY_WORK = 500_000
 EIG_RTOL = 1e-8      # stable: lowest eigenvalue > -EIG_RTOL x the Hessian's scale
 LOBPCG_RTOL = 1e-6   # the matrix-free certificate's residual, relative to the Hessian's scale
 
