@@ -19,7 +19,9 @@ from .fit import FitResult, Observation, fit  # noqa: E402  tb.fit (the module: 
 from .continuation import continuation, seed_consistency  # noqa: E402  load paths
 from .io import ResultFileError, load_result
 
-from . import testing  # noqa: E402  tb.testing: checks for (custom) energy terms
+from . import energy, testing  # noqa: E402  tb.testing: checks for (custom) energy terms
+
+energy.testing = testing  # tb.energy.testing too: set here, as testing is a layer above energy
 
 from ._version import __version__
 

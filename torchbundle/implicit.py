@@ -50,7 +50,6 @@ refused.
 """
 from __future__ import annotations
 
-import copy
 import math
 from typing import Sequence
 
@@ -58,7 +57,9 @@ import torch
 from torch.autograd.function import once_differentiable
 
 from ._checks import check_number
-from .model import Model
+from .model import Model, detached, grad_buffers  # with Model: the solvers and tb.stability use them too
+from .solvers.dispatch import use_attach
+from .stability import lowest_eigenvalues
 
 METHODS = ("auto", "dense", "cg")
 
@@ -73,31 +74,6 @@ class NotAMinimumError(ValueError):
         super().__init__(message)
         self.min_eigenvalue = min_eigenvalue
         self.mode = mode  # the lowest eigenvector, shaped like q, where the dense path computed it
-
-
-# -- the buffers that carry gradients ------------------------------------------
-def grad_buffers(model: Model) -> list[tuple[torch.nn.Module, str, torch.Tensor]]:
-    """``(module, name, tensor)`` of every buffer of ``model`` that requires grad."""
-    out = []
-    for mod in model.modules():
-        for name, b in mod._buffers.items():
-            if b is not None and b.requires_grad:
-                out.append((mod, name, b))
-    return out
-
-
-def detached(model: Model) -> Model:
-    """A copy of ``model`` with every buffer detached from autograd (the
-    other buffers are shared, not copied): the model to solve with, so that
-    no solver's backward pass reaches the coefficients' graph."""
-    if not isinstance(model, Model):
-        raise TypeError(f"model must be a torchbundle Model, got {type(model).__name__}")
-    memo = {}
-    for mod in model.modules():
-        for b in mod._buffers.values():
-            if b is not None:
-                memo[id(b)] = b.detach() if b.requires_grad else b
-    return copy.deepcopy(model, memo)
 
 
 # -- Hessian solves -------------------------------------------------------------
@@ -332,8 +308,6 @@ class HessianSolver:
         return z.reshape(S, F, 2, n).permute(0, 2, 1, 3).contiguous()
 
     def _certify(self):
-        from .stability import lowest_eigenvalues
-
         lams = []
         for s in range(self.S):
             m = self.model.select(s) if self.model.batch_size() is not None else self.model
@@ -512,6 +486,21 @@ def attach(model: Model, q_star: torch.Tensor, *, method: str = "auto", max_dens
 
 
 implicit_equilibrium = attach
+
+
+def _attach_result(model: Model, res):
+    """``minimize(implicit=True)``'s end: ``res``, the solve of :func:`detached`
+    ``(model)``, with ``res.q`` attached; a solve that is not a certified
+    minimum raises :class:`NotAMinimumError`."""
+    status = res.status if isinstance(res.status, list) else [res.status]
+    if any(st != "converged" for st in status):
+        raise NotAMinimumError(f"implicit=True needs a certified minimum, but the solve ended {status}: "
+                               f"{res.message}")
+    res.q = attach(model, res.q)
+    return res
+
+
+use_attach(_attach_result)
 
 
 def jacobian(model: Model, q_star: torch.Tensor, params: Sequence[torch.Tensor], *,

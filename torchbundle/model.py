@@ -349,3 +349,28 @@ class Model(nn.Module):
             if t.name == name:
                 return t
         return None
+
+
+# -- copies for solving: below the solvers and the studies that need them ----
+def grad_buffers(model: Model) -> list[tuple[nn.Module, str, torch.Tensor]]:
+    """``(module, name, tensor)`` of every buffer of ``model`` that requires grad."""
+    out = []
+    for mod in model.modules():
+        for name, b in mod._buffers.items():
+            if b is not None and b.requires_grad:
+                out.append((mod, name, b))
+    return out
+
+
+def detached(model: Model) -> Model:
+    """A copy of ``model`` with every buffer detached from autograd (the
+    other buffers are shared, not copied): the model to solve with, so that
+    no solver's backward pass reaches the coefficients' graph."""
+    if not isinstance(model, Model):
+        raise TypeError(f"model must be a torchbundle Model, got {type(model).__name__}")
+    memo = {}
+    for mod in model.modules():
+        for b in mod._buffers.values():
+            if b is not None:
+                memo[id(b)] = b.detach() if b.requires_grad else b
+    return copy.deepcopy(model, memo)

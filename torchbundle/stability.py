@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from ._checks import check_number, check_real
-from .model import Model
+from .model import Model, detached
 from .solvers.operators import HessianOperator  # noqa: F401  tb.stability.HessianOperator: one builder of H v
 
 EIG_METHODS = ("auto", "dense", "eigsh", "lobpcg")
@@ -252,8 +252,6 @@ def critical_load(build: Callable[[float], Model], lo: float, hi: float, q: torc
 
 def _attach_critical_load(build, p_cr: float, q, eig_kwargs) -> torch.Tensor:
     """``P_cr`` as a tensor with ``dP_cr/dθ = -(vᵀ H_θ v)/(vᵀ H_P v)`` (see :func:`critical_load`)."""
-    from .implicit import detached
-
     load = torch.tensor(p_cr, dtype=torch.float64, requires_grad=True)
     model = build(load)
     if not isinstance(model, Model):

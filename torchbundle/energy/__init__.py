@@ -1,4 +1,9 @@
-"""Energy terms, one file per family. Each is an :class:`EnergyTerm`."""
+"""Energy terms, one file per family. Each is an :class:`EnergyTerm`.
+
+``tb.energy.testing`` is :mod:`torchbundle.testing` (the checks for energy
+terms): the package's ``__init__`` sets it, since testing builds Models, a
+layer above this one.
+"""
 from .base import EnergyTerm
 from .bending import Bending
 from .containment import Containment
@@ -9,12 +14,3 @@ from .springs import Springs
 __all__ = ["EnergyTerm", "Bending", "Springs", "NonOverlap", "AxialLoad", "PinchLoad", "RadialPinchLoad",
            "RotationLoad", "Containment"]
 
-
-def __getattr__(name):
-    # tb.energy.testing is tb.testing (the checks for energy terms), loaded on
-    # first use: testing imports Model, which imports this package.
-    if name == "testing":
-        from .. import testing
-
-        return testing
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

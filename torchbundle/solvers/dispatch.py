@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from .._checks import is_integer, is_real
-from ..model import Model
+from ..model import Model, detached
 from .batched import batched_lbfgs
 from .certify import certify as _certify
 from .certify import escape as _escape
@@ -201,17 +201,25 @@ def _with_peak(res: Result) -> Result:
     return res
 
 
-def _implicit(model, q0, kw) -> Result:
-    """``implicit=True``: solve a detached copy, check the certificate, attach."""
-    from ..implicit import NotAMinimumError, attach, detached
+# minimize(implicit=True) ends in tb.implicit's attach, a study above the
+# solvers: torchbundle.implicit hands it in when imported (the package imports
+# it), so that the solvers never import upward (tests/test_layers.py).
+_ATTACH: Callable[[Model, Result], Result] | None = None
 
-    res = minimize(detached(model), q0, **kw)
-    status = res.status if isinstance(res.status, list) else [res.status]
-    if any(st != "converged" for st in status):
-        raise NotAMinimumError(f"implicit=True needs a certified minimum, but the solve ended {status}: "
-                               f"{res.message}")
-    res.q = attach(model, res.q)
-    return res
+
+def use_attach(fn: Callable[[Model, Result], Result]) -> None:
+    """Set what ``minimize(implicit=True)`` does with the solve of a detached
+    copy: ``fn(model, res)`` checks the certificate and joins ``res.q`` to the
+    coefficients' graph (:mod:`torchbundle.implicit` passes its own)."""
+    global _ATTACH
+    _ATTACH = fn
+
+
+def _implicit(model, q0, kw) -> Result:
+    """``implicit=True``: solve a detached copy, then attach (:func:`use_attach`)."""
+    if _ATTACH is None:
+        raise RuntimeError("minimize(implicit=True) needs torchbundle.implicit, which has not been imported")
+    return _ATTACH(model, minimize(detached(model), q0, **kw))
 
 
 # -- auto -------------------------------------------------------------------
