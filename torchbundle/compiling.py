@@ -20,13 +20,15 @@ key (``_GRAPHS``): the model's :func:`structure` (a term replaced, or a
 non-tensor setting such as ``NonOverlap.signed`` changed, retraces), the
 state's shape, dtype and device, and every buffer's shape. A tensor a term holds outside
 its registered buffers cannot be an input; such a model goes through
-``torch.compile`` as before.
+``torch.compile`` as before, with a warning that names the cause. The
+private torch APIs this needs are reached through :mod:`torchbundle._compat`.
 """
 from __future__ import annotations
 
 import numpy as np
 import torch
 
+from . import _compat
 from .model import Model
 
 
@@ -127,22 +129,17 @@ class _CompiledEnergy:
         if fn is None:
             fn = self.graphs[key] = self._trace(model, q, bufs) or _DYNAMO
             if fn is not _DYNAMO:
-                try:  # for is_warm in later processes
-                    path = _marker(model, q.shape, q.dtype, q.device)
-                    path.parent.mkdir(parents=True, exist_ok=True)
-                    path.touch()
-                except OSError:
-                    pass
+                _mark(model, q)  # for is_warm in later processes
         if fn is _DYNAMO:
             return self._dynamo_energy_and_grad(model, q)
         g, e = fn(q, *bufs)
         return e, g
 
     def _trace(self, model: Model, q: torch.Tensor, bufs: list):
-        from torch._inductor import compile as inductor_compile
-        from torch.fx.experimental.proxy_tensor import make_fx
-        from torch.fx.experimental.symbolic_shapes import GuardOnDataDependentSymNode
-
+        tracer = _compat.inductor_tracer()
+        if tracer is None:
+            return None
+        make_fx, inductor_compile, GuardOnDataDependentSymNode = tracer
         leaves = list(self.leaves)
 
         def energy_sum(qq, *bb):
@@ -169,6 +166,7 @@ class _CompiledEnergy:
             gm = make_fx(grad_and_energy, tracing_mode="fake")(q, *bufs)
         except Exception as exc:  # noqa: BLE001  anything else: dynamo's tracer, which handles more
             if not isinstance(exc, GuardOnDataDependentSymNode):
+                _trace_fallback(model, exc)
                 return None
             names = ", ".join(type(t).__name__ for t in model.terms)
             raise RuntimeError(
@@ -194,20 +192,41 @@ class _CompiledEnergy:
         return _CompiledEnergy(dict(self.options), self.direct)
 
 
+def _trace_fallback(model: Model, exc: Exception) -> None:
+    """Say why a model's energy goes through dynamo instead of the traced graph."""
+    names = ", ".join(type(t).__name__ for t in model.terms)
+    first = (str(exc).splitlines() or [""])[0]
+    _compat.log.warning("tb.compile: make_fx could not trace the energy of (%s) (%s: %s); this model's energy "
+                        "goes through torch.compile (dynamo) instead, with its guards at every call",
+                        names, type(exc).__name__, first)
+
+
+def _mark(model: Model, q: torch.Tensor) -> None:
+    """Write :func:`_marker` for ``model`` and states like ``q`` (nothing where no cache folder is writable)."""
+    try:
+        path = _marker(model, q.shape, q.dtype, q.device)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.touch()
+    except OSError:
+        pass
+
+
 def _marker(model: Model, shape, dtype, device):
     """The file that records, in inductor's on-disk cache, that this model's
     structure has been compiled for this state shape (so a new process finds
-    inductor's kernels there and compiles in seconds, not tens of seconds)."""
+    inductor's kernels there and compiles in seconds, not tens of seconds);
+    None where this torch has no cache folder to offer (:mod:`torchbundle._compat`)."""
     import hashlib
-    from pathlib import Path
 
-    from torch._inductor.runtime.cache_dir_utils import cache_dir
-
+    folder = _compat.inductor_cache_dir()
+    if folder is None:
+        return None
     st = tuple((name, f"{t.__module__}.{t.__qualname__}", bufs, settings)
                for name, t, bufs, settings in structure(model))
     key = hashlib.sha1(repr((st, tuple(shape), str(dtype), torch.device(device).type,
                              torch.__version__)).encode()).hexdigest()
-    return Path(cache_dir()) / "torchbundle" / key
+    return folder / "torchbundle" / key
 
 
 def in_process(model: Model, shape=None) -> bool:
@@ -230,9 +249,10 @@ def is_warm(model: Model, shape=None) -> bool:
         return True
     shape = tuple(model.state_shape if shape is None else shape)
     try:
-        return _marker(model, shape, model.dtype, model.device).exists()
+        path = _marker(model, shape, model.dtype, model.device)
     except Exception:  # noqa: BLE001  no cache directory: not warm
         return False
+    return path is not None and path.exists()
 
 
 def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = True, mode: str | None = None,
@@ -285,8 +305,7 @@ def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = Tru
     # never lowered: torch.compile's recompile_limit= argument patches the
     # config around every call, 24 us of a 700 us evaluation of the 5x15x40
     # bundle.
-    if torch._dynamo.config.recompile_limit < RECOMPILE_LIMIT:
-        torch._dynamo.config.recompile_limit = RECOMPILE_LIMIT
+    _compat.raise_recompile_limit(RECOMPILE_LIMIT)
     kw = dict(dynamic=dynamic, fullgraph=fullgraph, mode=mode)
     if options:
         kw["options"] = options

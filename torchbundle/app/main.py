@@ -43,6 +43,7 @@ from pathlib import Path
 
 import hydra
 
+from .. import _compat
 from . import config as _config  # noqa: F401  (registers the schema in the ConfigStore)
 from .cli import CONF_DIR, ConfigError, run
 from .lock import FolderInUse
@@ -149,13 +150,15 @@ def precheck(argv: list[str]) -> int | None:
     Returns None to go on with Hydra, or an exit status to stop with (0: a
     complete run in a read-only folder was skipped). A bad config exits 2.
     """
-    from hydra._internal.utils import get_args_parser
     from hydra.core.global_hydra import GlobalHydra
     from hydra.core.hydra_config import HydraConfig
     from hydra.core.utils import setup_globals
 
+    parser = _compat.hydra_args_parser()
+    if parser is None:
+        return None  # no view of Hydra's command line (the warning says so): the run checks itself
     try:
-        args = get_args_parser().parse_args(argv)
+        args = parser.parse_args(argv)
     except SystemExit:
         return None  # Hydra prints its own usage error
     if (args.help or args.hydra_help or args.cfg or args.info or args.shell_completion or args.config_path
