@@ -6,16 +6,17 @@ on the overhead of about a hundred small operators and their backward
 into a few C++ loops, for the forward and, through AOTAutograd, for the
 backward: the gradient is still autograd's, of the same formulas.
 
-Compiling costs tens of seconds the first time for each shape (state shape,
-batch size, dtype, device); inductor caches the result on disk
+Compiling is slow the first time for each shape (state shape, batch size,
+dtype, device); inductor caches the result on disk
 (``TORCHINDUCTOR_CACHE_DIR``, by default under /tmp), so a later process with
-the same shapes starts in a few seconds.
+the same shapes starts much sooner (the times: experiments/benchmarks/README.md,
+section 1).
 
 The energy and gradient (what every solver but torch's L-BFGS calls) are
 traced once per shape by ``make_fx`` and compiled by inductor directly, with
-the model's buffers as graph inputs read at every call, not through dynamo:
-dynamo's guards and frame evaluation were a quarter of a compiled evaluation
-of the thesis-sized bundle. What dynamo's guards did is kept by the graph's
+the model's buffers as graph inputs read at every call, not through dynamo,
+whose guards and frame evaluation cost a good part of a compiled evaluation
+(experiments/benchmarks/README.md, section 1, "No dynamo at call time"). What dynamo's guards did is kept by the graph's
 key (``_GRAPHS``): the model's :func:`structure` (a term replaced, or a
 non-tensor setting such as ``NonOverlap.signed`` changed, retraces), the
 state's shape, dtype and device, and every buffer's shape. A tensor a term holds outside
@@ -77,9 +78,8 @@ class _CompiledEnergy:
     ``energy_and_grad`` (every solver but torch's L-BFGS) runs a graph traced
     once per key of ``_GRAPHS`` by ``make_fx`` (``torch.func.grad_and_value``
     of the eager energy, with the model's buffers as inputs) and compiled by
-    inductor: no dynamo at call time, so no guards and no frame evaluation,
-    which were ~25% of a compiled evaluation of the 5x15x40 bundle
-    (603 us against 814 us in one process). The buffers are read from the
+    inductor: no dynamo at call time, so no guards and no frame evaluation
+    (what that saves: experiments/benchmarks/README.md, section 1). The buffers are read from the
     model at every call, so coefficients may change value or batch size
     freely; graphs are shared by every model of the same structure (the
     model's copies from ``Model.select`` among them).
@@ -111,8 +111,9 @@ class _CompiledEnergy:
 
     def energy_and_grad(self, model: Model, q: torch.Tensor):
         """Energy (...) and gradient (..., 2, F, n), forward and backward fused
-        in one compiled graph (``torch.func.grad_and_value``; about 1.3x faster
-        than the compiled forward plus autograd's backward)."""
+        in one compiled graph (``torch.func.grad_and_value``; faster than the
+        compiled forward plus autograd's backward: experiments/benchmarks/README.md,
+        section 1)."""
         if not self.direct:
             return self._dynamo_energy_and_grad(model, q)
         terms = tuple((id(t), t.__dict__.get("settings_version", 0)) for t in model.terms)
@@ -243,8 +244,8 @@ def is_warm(model: Model, shape=None) -> bool:
     is cheap now: a graph of its structure and shape is already in this
     process (:func:`in_process`), or an earlier process compiled it into
     inductor's on-disk cache. The second still costs a trace and a cache
-    load in the new process: 13 s for the thesis's Cartesian 5 x 5 bundle
-    (experiments/benchmarks/README.md, section 7), the first nothing."""
+    load in the new process (experiments/benchmarks/README.md, section 7, has
+    the time for a thesis bundle), the first nothing."""
     if in_process(model, shape):
         return True
     shape = tuple(model.state_shape if shape is None else shape)
@@ -269,9 +270,9 @@ def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = Tru
         mode: ``torch.compile`` mode (``None``, ``"reduce-overhead"``, ...).
         cpp_wrapper: run the compiled graph from inductor's C++ wrapper
             instead of its Python one. ``None`` (default): on for a model on
-            the CPU, where it saves about 10% of an evaluation of the
-            thesis-sized bundle (some 70 buffers are allocated per call), at
-            the cost of about 10 s more on the first, cold compile.
+            the CPU, where it makes an evaluation faster (some 70 buffers
+            are allocated per call) and the first, cold compile slower
+            (experiments/benchmarks/README.md, section 1, "The C++ wrapper").
         **options: inductor options (``torch.compile``'s ``options=``), for
             the traced graph and the ``torch.compile`` path alike.
 
@@ -300,11 +301,11 @@ def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = Tru
     # and dtype seen before reuses its graph (no compile), but the default
     # limit of 8 entries made the ninth distinct (shape, dtype) in a process
     # fail. (isolate_recompiles=True avoids the limit but makes every new
-    # model compile again, 0.4 s from inductor's cache: a sweep's Model.select
+    # model compile again from inductor's cache: a sweep's Model.select
     # copies would each pay it.) The limit is raised in dynamo's global config,
     # never lowered: torch.compile's recompile_limit= argument patches the
-    # config around every call, 24 us of a 700 us evaluation of the 5x15x40
-    # bundle.
+    # config around every call. Both measured in experiments/benchmarks/README.md,
+    # section 1.
     _compat.raise_recompile_limit(RECOMPILE_LIMIT)
     kw = dict(dynamic=dynamic, fullgraph=fullgraph, mode=mode)
     if options:

@@ -235,8 +235,8 @@ class SolverConfig:
     memory_limit: Optional[float] = None
     escape: bool = True  # a saddle is pushed along its negative mode and solved again
     # tb.compile the model before the solve: the first scene of a structure pays
-    # the compile (about a minute cold, ~13 s from inductor's disk cache), later
-    # scenes of a sweep in the same process reuse the graph (docs/solvers.md, "auto")
+    # the compile (docs/cli.md has the times, cold and from inductor's disk cache),
+    # later scenes of a sweep in the same process reuse the graph (docs/solvers.md, "auto")
     compile: bool = False
 
 

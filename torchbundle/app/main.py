@@ -51,8 +51,8 @@ from .lock import FolderInUse
 PROG = "torchbundle"
 #: A sweep of at most this many scenes is checked scene by scene before it starts;
 #: a larger one has each value of each swept key checked (with the other keys at
-#: their first values), and every job still checks its own scene (a compose and a
-#: build cost about 0.1-0.3 s a scene on a quiet machine).
+#: their first values), and every job still checks its own scene (what a scene's
+#: check costs: docs/cli.md, "Sweeps").
 MAX_PRECHECK = 64
 
 

@@ -51,7 +51,8 @@ def _strain_sq(v: torch.Tensor, d0: torch.Tensor) -> torch.Tensor:
     ``|v| = sqrt(Σ v² + tiny)`` (``tiny`` the dtype's smallest normal
     number): the same value wherever ``|v|² > 1e-284`` (float64), and a
     zero, not NaN, gradient where two nodes coincide. (``linalg.vector_norm``
-    over the component dimension took 9x longer, eager.)"""
+    over the component dimension is slower, eager: experiments/benchmarks/README.md,
+    section 1.)"""
     d = _length(v, -3)
     return (((d - d0) / d0) ** 2).sum((-1, -2))
 

@@ -89,10 +89,10 @@ class _Tracker:
 
 class _ArrayTracker(_Tracker):
     """The SciPy bridge's :class:`_Tracker`: the best state and gradient stay
-    the float64 arrays SciPy passes and become tensors only when read. For a
-    small model (one compiled filament, ~80 µs an evaluation) the half-dozen
-    tensor operations per evaluation of :meth:`_Tracker.record` were a third
-    of the solve."""
+    the float64 arrays SciPy passes and become tensors only when read: for a
+    small model (one compiled filament) the half-dozen tensor operations per
+    evaluation of :meth:`_Tracker.record` were a large part of the solve
+    (experiments/benchmarks/README.md, section 6)."""
 
     def __init__(self, gtol: float, time_limit: float | None, t0: float, shape, dtype, device):
         self._shape, self._dtype, self._device = tuple(shape), dtype, device

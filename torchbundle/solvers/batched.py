@@ -82,7 +82,7 @@ def chunk_plan(P: int, chunk: int) -> list[tuple[int, int]]:
     last scene (``size = chunk``, reaching past ``P``) when ``r > 3 chunk / 4``.
 
     A compiled evaluation costs about the same per scene at any batch size
-    (the 5x15 bundle, n = 40: 0.67 ms for one scene, 5.0 ms for eight), so a
+    (experiments/benchmarks/README.md, section 3), so a
     padded chunk wastes its padding: with chunks of 8 a sweep's last running
     scene paid for eight. Two graphs serve every step (``chunk`` and 1)."""
     full = P - P % chunk
