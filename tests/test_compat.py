@@ -69,7 +69,7 @@ def test_a_failed_trace_is_logged(monkeypatch, warnings_log):
     energy.leaves = [(m, n) for m in model.modules() for n, b in m._buffers.items() if b is not None]
     assert energy._trace(model, model.initial_state(0), [m._buffers[n] for m, n in energy.leaves]) is None
     msg = _only(warnings_log)
-    assert "(Bending, AxialLoad" in msg and "RuntimeError: no fake tensors today;" in msg and "dynamo" in msg
+    assert "(Bending, AxialLoad" in msg and "(RuntimeError: no fake tensors today);" in msg and "dynamo" in msg
 
 
 def test_no_cache_dir_means_not_warm(monkeypatch, warnings_log):

@@ -8,13 +8,15 @@ The version lives in a leaf module."""
 import ast
 from pathlib import Path
 
+import pytest
+
 import torchbundle
 
 PKG = Path(torchbundle.__file__).resolve().parent
 
 #: (layer, the modules in it, dotted below torchbundle; a sub-package stands for its modules).
 LAYERS = [
-    ("base", ["_checks", "_optional", "_version", "_compat"]),
+    ("base", ["_checks", "_optional", "_version", "_compat", "_modules"]),
     ("lattice", ["lattice"]),
     ("geometry", ["geometry"]),
     ("energy", ["energy", "boundary"]),
@@ -160,6 +162,18 @@ def test_the_checks_see_what_they_guard():
     assert not _violations("analysis.plots", False, "from .classify import LABELS\nfrom .. import render\n")
     assert _circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c", "a"]]
     assert _layer("analysis.plots") > _layer("analysis.classify") > _layer("solvers.newton") > _layer("model")
+
+
+def test_minimize_implicit_is_handed_in_by_the_study(monkeypatch):
+    # minimize(implicit=True) attaches through tb.implicit without importing it (dispatch.use_attach)
+    from torchbundle import implicit
+    from torchbundle.solvers import dispatch
+
+    assert dispatch._ATTACH is implicit._attach_result
+    monkeypatch.setattr(dispatch, "_ATTACH", None)
+    model = torchbundle.Model(torchbundle.CartesianLattice(1, 1, 3, 1.0), [torchbundle.Bending()])
+    with pytest.raises(RuntimeError, match="needs torchbundle.implicit"):
+        torchbundle.minimize(model, model.initial_state(0), implicit=True)
 
 
 def test_library_never_imports_the_app_layer():

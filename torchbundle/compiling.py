@@ -1,4 +1,4 @@
-"""``tb.compile(model)``: the energy path through ``torch.compile`` (inductor).
+"""``tb.compile_model(model)`` (or ``tb.compile``): the energy path through ``torch.compile`` (inductor).
 
 Eager PyTorch spends most of an evaluation of a bundle's energy and gradient
 on the overhead of about a hundred small operators and their backward
@@ -256,10 +256,11 @@ def is_warm(model: Model, shape=None) -> bool:
     return path is not None and path.exists()
 
 
-def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = True, mode: str | None = None,
-            cpp_wrapper: bool | None = None, **options) -> Model:
+def compile_model(model: Model, *, dynamic: bool | None = False, fullgraph: bool = True, mode: str | None = None,
+                  cpp_wrapper: bool | None = None, **options) -> Model:
     """Make ``model.energy`` (and so ``energy_and_grad`` and every solver) run
     through ``torch.compile``. Returns the same model, changed in place.
+    ``tb.compile`` is the same function (its first name).
 
     Args:
         model: a :class:`~torchbundle.Model`.
@@ -317,6 +318,9 @@ def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = Tru
     return model
 
 
+compile = compile_model  # noqa: A001  the first name, kept: tb.compile(model)
+
+
 def uncompile(model: Model) -> Model:
     """Back to the eager energy path. Returns the same model."""
     if not isinstance(model, Model):
@@ -326,4 +330,9 @@ def uncompile(model: Model) -> Model:
 
 
 def is_compiled(model: Model) -> bool:
+    """Whether ``model``'s energy goes through :func:`compile_model` (until :func:`uncompile`)."""
     return isinstance(model, Model) and model.__dict__.get("_compiled") is not None
+
+
+__all__ = ["compile_model", "uncompile", "is_compiled", "is_warm", "in_process", "structure",
+           "RECOMPILE_LIMIT"]

@@ -177,3 +177,7 @@ class Geometry:
     def __repr__(self) -> str:
         return (f"Geometry(batch_shape={tuple(self.batch_shape)}, F={self.q.shape[-2]}, n={self.q.shape[-1]}, "
                 f"lattice={self.lattice.kind})")
+
+
+__all__ = ["Geometry", "tangents", "positions", "tangent_components", "node_components", "safe_norm",
+           "half_angle_ratio", "chord_ratio", "fold_floor"]
