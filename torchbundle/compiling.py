@@ -1,4 +1,4 @@
-"""``tb.compile(model)``: the energy path through ``torch.compile`` (inductor).
+"""``tb.compile_model(model)`` (or ``tb.compile``): the energy path through ``torch.compile`` (inductor).
 
 Eager PyTorch spends most of an evaluation of a bundle's energy and gradient
 on the overhead of about a hundred small operators and their backward
@@ -6,27 +6,30 @@ on the overhead of about a hundred small operators and their backward
 into a few C++ loops, for the forward and, through AOTAutograd, for the
 backward: the gradient is still autograd's, of the same formulas.
 
-Compiling costs tens of seconds the first time for each shape (state shape,
-batch size, dtype, device); inductor caches the result on disk
+Compiling is slow the first time for each shape (state shape, batch size,
+dtype, device); inductor caches the result on disk
 (``TORCHINDUCTOR_CACHE_DIR``, by default under /tmp), so a later process with
-the same shapes starts in a few seconds.
+the same shapes starts much sooner (the times: experiments/benchmarks/README.md,
+section 1).
 
 The energy and gradient (what every solver but torch's L-BFGS calls) are
 traced once per shape by ``make_fx`` and compiled by inductor directly, with
-the model's buffers as graph inputs read at every call, not through dynamo:
-dynamo's guards and frame evaluation were a quarter of a compiled evaluation
-of the thesis-sized bundle. What dynamo's guards did is kept by the graph's
+the model's buffers as graph inputs read at every call, not through dynamo,
+whose guards and frame evaluation cost a good part of a compiled evaluation
+(experiments/benchmarks/README.md, section 1, "No dynamo at call time"). What dynamo's guards did is kept by the graph's
 key (``_GRAPHS``): the model's :func:`structure` (a term replaced, or a
 non-tensor setting such as ``NonOverlap.signed`` changed, retraces), the
 state's shape, dtype and device, and every buffer's shape. A tensor a term holds outside
 its registered buffers cannot be an input; such a model goes through
-``torch.compile`` as before.
+``torch.compile`` as before, with a warning that names the cause. The
+private torch APIs this needs are reached through :mod:`torchbundle._compat`.
 """
 from __future__ import annotations
 
 import numpy as np
 import torch
 
+from . import _compat
 from .model import Model
 
 
@@ -75,9 +78,8 @@ class _CompiledEnergy:
     ``energy_and_grad`` (every solver but torch's L-BFGS) runs a graph traced
     once per key of ``_GRAPHS`` by ``make_fx`` (``torch.func.grad_and_value``
     of the eager energy, with the model's buffers as inputs) and compiled by
-    inductor: no dynamo at call time, so no guards and no frame evaluation,
-    which were ~25% of a compiled evaluation of the 5x15x40 bundle
-    (603 us against 814 us in one process). The buffers are read from the
+    inductor: no dynamo at call time, so no guards and no frame evaluation
+    (what that saves: experiments/benchmarks/README.md, section 1). The buffers are read from the
     model at every call, so coefficients may change value or batch size
     freely; graphs are shared by every model of the same structure (the
     model's copies from ``Model.select`` among them).
@@ -109,8 +111,9 @@ class _CompiledEnergy:
 
     def energy_and_grad(self, model: Model, q: torch.Tensor):
         """Energy (...) and gradient (..., 2, F, n), forward and backward fused
-        in one compiled graph (``torch.func.grad_and_value``; about 1.3x faster
-        than the compiled forward plus autograd's backward)."""
+        in one compiled graph (``torch.func.grad_and_value``; faster than the
+        compiled forward plus autograd's backward: experiments/benchmarks/README.md,
+        section 1)."""
         if not self.direct:
             return self._dynamo_energy_and_grad(model, q)
         terms = tuple((id(t), t.__dict__.get("settings_version", 0)) for t in model.terms)
@@ -127,22 +130,17 @@ class _CompiledEnergy:
         if fn is None:
             fn = self.graphs[key] = self._trace(model, q, bufs) or _DYNAMO
             if fn is not _DYNAMO:
-                try:  # for is_warm in later processes
-                    path = _marker(model, q.shape, q.dtype, q.device)
-                    path.parent.mkdir(parents=True, exist_ok=True)
-                    path.touch()
-                except OSError:
-                    pass
+                _mark(model, q)  # for is_warm in later processes
         if fn is _DYNAMO:
             return self._dynamo_energy_and_grad(model, q)
         g, e = fn(q, *bufs)
         return e, g
 
     def _trace(self, model: Model, q: torch.Tensor, bufs: list):
-        from torch._inductor import compile as inductor_compile
-        from torch.fx.experimental.proxy_tensor import make_fx
-        from torch.fx.experimental.symbolic_shapes import GuardOnDataDependentSymNode
-
+        tracer = _compat.inductor_tracer()
+        if tracer is None:
+            return None
+        make_fx, inductor_compile, GuardOnDataDependentSymNode = tracer
         leaves = list(self.leaves)
 
         def energy_sum(qq, *bb):
@@ -169,6 +167,7 @@ class _CompiledEnergy:
             gm = make_fx(grad_and_energy, tracing_mode="fake")(q, *bufs)
         except Exception as exc:  # noqa: BLE001  anything else: dynamo's tracer, which handles more
             if not isinstance(exc, GuardOnDataDependentSymNode):
+                _trace_fallback(model, exc)
                 return None
             names = ", ".join(type(t).__name__ for t in model.terms)
             raise RuntimeError(
@@ -194,20 +193,41 @@ class _CompiledEnergy:
         return _CompiledEnergy(dict(self.options), self.direct)
 
 
+def _trace_fallback(model: Model, exc: Exception) -> None:
+    """Say why a model's energy goes through dynamo instead of the traced graph."""
+    names = ", ".join(type(t).__name__ for t in model.terms)
+    first = (str(exc).splitlines() or [""])[0]
+    _compat.log.warning("tb.compile: make_fx could not trace the energy of (%s) (%s: %s); this model's energy "
+                        "goes through torch.compile (dynamo) instead, with its guards at every call",
+                        names, type(exc).__name__, first)
+
+
+def _mark(model: Model, q: torch.Tensor) -> None:
+    """Write :func:`_marker` for ``model`` and states like ``q`` (nothing where no cache folder is writable)."""
+    try:
+        path = _marker(model, q.shape, q.dtype, q.device)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.touch()
+    except OSError:
+        pass
+
+
 def _marker(model: Model, shape, dtype, device):
     """The file that records, in inductor's on-disk cache, that this model's
     structure has been compiled for this state shape (so a new process finds
-    inductor's kernels there and compiles in seconds, not tens of seconds)."""
+    inductor's kernels there and compiles in seconds, not tens of seconds);
+    None where this torch has no cache folder to offer (:mod:`torchbundle._compat`)."""
     import hashlib
-    from pathlib import Path
 
-    from torch._inductor.runtime.cache_dir_utils import cache_dir
-
+    folder = _compat.inductor_cache_dir()
+    if folder is None:
+        return None
     st = tuple((name, f"{t.__module__}.{t.__qualname__}", bufs, settings)
                for name, t, bufs, settings in structure(model))
     key = hashlib.sha1(repr((st, tuple(shape), str(dtype), torch.device(device).type,
                              torch.__version__)).encode()).hexdigest()
-    return Path(cache_dir()) / "torchbundle" / key
+    return folder / "torchbundle" / key
 
 
 def in_process(model: Model, shape=None) -> bool:
@@ -224,21 +244,23 @@ def is_warm(model: Model, shape=None) -> bool:
     is cheap now: a graph of its structure and shape is already in this
     process (:func:`in_process`), or an earlier process compiled it into
     inductor's on-disk cache. The second still costs a trace and a cache
-    load in the new process: 13 s for the thesis's Cartesian 5 x 5 bundle
-    (experiments/benchmarks/README.md, section 7), the first nothing."""
+    load in the new process (experiments/benchmarks/README.md, section 7, has
+    the time for a thesis bundle), the first nothing."""
     if in_process(model, shape):
         return True
     shape = tuple(model.state_shape if shape is None else shape)
     try:
-        return _marker(model, shape, model.dtype, model.device).exists()
+        path = _marker(model, shape, model.dtype, model.device)
     except Exception:  # noqa: BLE001  no cache directory: not warm
         return False
+    return path is not None and path.exists()
 
 
-def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = True, mode: str | None = None,
-            cpp_wrapper: bool | None = None, **options) -> Model:
+def compile_model(model: Model, *, dynamic: bool | None = False, fullgraph: bool = True, mode: str | None = None,
+                  cpp_wrapper: bool | None = None, **options) -> Model:
     """Make ``model.energy`` (and so ``energy_and_grad`` and every solver) run
     through ``torch.compile``. Returns the same model, changed in place.
+    ``tb.compile`` is the same function (its first name).
 
     Args:
         model: a :class:`~torchbundle.Model`.
@@ -249,9 +271,9 @@ def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = Tru
         mode: ``torch.compile`` mode (``None``, ``"reduce-overhead"``, ...).
         cpp_wrapper: run the compiled graph from inductor's C++ wrapper
             instead of its Python one. ``None`` (default): on for a model on
-            the CPU, where it saves about 10% of an evaluation of the
-            thesis-sized bundle (some 70 buffers are allocated per call), at
-            the cost of about 10 s more on the first, cold compile.
+            the CPU, where it makes an evaluation faster (some 70 buffers
+            are allocated per call) and the first, cold compile slower
+            (experiments/benchmarks/README.md, section 1, "The C++ wrapper").
         **options: inductor options (``torch.compile``'s ``options=``), for
             the traced graph and the ``torch.compile`` path alike.
 
@@ -280,13 +302,12 @@ def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = Tru
     # and dtype seen before reuses its graph (no compile), but the default
     # limit of 8 entries made the ninth distinct (shape, dtype) in a process
     # fail. (isolate_recompiles=True avoids the limit but makes every new
-    # model compile again, 0.4 s from inductor's cache: a sweep's Model.select
+    # model compile again from inductor's cache: a sweep's Model.select
     # copies would each pay it.) The limit is raised in dynamo's global config,
     # never lowered: torch.compile's recompile_limit= argument patches the
-    # config around every call, 24 us of a 700 us evaluation of the 5x15x40
-    # bundle.
-    if torch._dynamo.config.recompile_limit < RECOMPILE_LIMIT:
-        torch._dynamo.config.recompile_limit = RECOMPILE_LIMIT
+    # config around every call. Both measured in experiments/benchmarks/README.md,
+    # section 1.
+    _compat.raise_recompile_limit(RECOMPILE_LIMIT)
     kw = dict(dynamic=dynamic, fullgraph=fullgraph, mode=mode)
     if options:
         kw["options"] = options
@@ -295,6 +316,9 @@ def compile(model: Model, *, dynamic: bool | None = False, fullgraph: bool = Tru
     direct = dynamic is False and fullgraph and mode is None
     model.__dict__["_compiled"] = _CompiledEnergy(kw, direct=direct)
     return model
+
+
+compile = compile_model  # noqa: A001  the first name, kept: tb.compile(model)
 
 
 def uncompile(model: Model) -> Model:
@@ -306,4 +330,9 @@ def uncompile(model: Model) -> Model:
 
 
 def is_compiled(model: Model) -> bool:
+    """Whether ``model``'s energy goes through :func:`compile_model` (until :func:`uncompile`)."""
     return isinstance(model, Model) and model.__dict__.get("_compiled") is not None
+
+
+__all__ = ["compile_model", "uncompile", "is_compiled", "is_warm", "in_process", "structure",
+           "RECOMPILE_LIMIT"]
