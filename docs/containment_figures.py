@@ -60,7 +60,7 @@ def cross_section(ax, m, q, probe, k):
 
 
 def main():
-    probe = tb.Model(tb.AxisymmetricLattice(3, 8, 12, 2.6), [tb.Containment(1.0)]).term("containment")
+    probe = tb.Model(tb.AxisymmetricLattice(3, 8, 12, 2.6), [tb.Containment(1.0, margin=0.0)]).term("containment")
     for containment, out in ((False, "containment_before.png"), (True, "containment_after.png")):
         m = model(containment)
         res = tb.minimize(m, m.initial_state(0), method="scipy", gtol=1e-5, max_iter=5000)

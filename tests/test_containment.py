@@ -110,7 +110,7 @@ def test_centre_filament_pushed_through_a_face():
     excess along the ray is k r sin θ0 - 0.5 and E = c Σ_k max(0, ·)²."""
     n, L, th0, c = 6, 3.0, 0.5, 7.0
     lat = tb.CartesianLattice(3, 3, n, L, width=1.0, height=0.8)
-    model = tb.Model(lat, [tb.Containment(c)], scaling="thesis")
+    model = tb.Model(lat, [tb.Containment(c, margin=0.0)], scaling="thesis")
     q = torch.zeros(model.state_shape, dtype=torch.float64)
     q[0, 4] = th0
     r = L / n
@@ -118,7 +118,7 @@ def test_centre_filament_pushed_through_a_face():
     assert expected > 0
     assert model.energy(q).item() == pytest.approx(expected, rel=1e-13)
     # per unit length: the trapezoid weights r, ..., r, r/2 on nodes 1..n
-    per_length = tb.Model(lat, [tb.Containment(c)])
+    per_length = tb.Model(lat, [tb.Containment(c, margin=0.0)])
     w = [r] * (n - 1) + [r / 2]
     expected = c * sum(w[k - 1] * max(0.0, k * r * math.sin(th0) - 0.5) ** 2 for k in range(1, n + 1))
     assert per_length.energy(q).item() == pytest.approx(expected, rel=1e-13)
@@ -130,7 +130,7 @@ def test_round_sheath_is_the_circle_through_its_filaments():
     Catmull-Rom slopes vanish and ρ_b = R at every angle: excess = ρ - R."""
     m, n, L, R, phi = 6, 4, 2.0, 1.0, 0.6
     lat = tb.AxisymmetricLattice(2, m, n, L, radius=R)
-    model = tb.Model(lat, [tb.Containment(2.0)], scaling="thesis")
+    model = tb.Model(lat, [tb.Containment(2.0, margin=0.0)], scaling="thesis")
     term = model.term("containment")
     assert term.interior[0].item() == 0
     q = torch.zeros(model.state_shape, dtype=torch.float64)
@@ -149,7 +149,7 @@ def test_straight_face_is_followed_closely():
     radius of a direction between two face filaments is within 1% of the
     straight face's, and exact at the filaments themselves."""
     lat = tb.CartesianLattice(5, 9, 2, 1.0, width=2.0, height=1.0)
-    model = tb.Model(lat, [tb.Containment(1.0)])
+    model = tb.Model(lat, [tb.Containment(1.0, margin=0.0)])
     term = model.term("containment")
     from torchbundle.energy.containment import sheath_radius
 
@@ -165,7 +165,7 @@ def test_straight_face_is_followed_closely():
 
 
 def test_tb_testing_checks():
-    tbt.check_term(tb.Containment(50.0))
+    tbt.check_term(tb.Containment(50.0, margin=0.0))
     tbt.check_term(tb.Containment(50.0, margin=0.3))
     # and the random states used there reach the sheath (with the margin), so the checks bite
     for lat in tbt.small_lattices().values():

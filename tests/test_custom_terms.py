@@ -27,7 +27,7 @@ def builtin_terms():
         (tb.Pinned(3.0, twist=0.3), False, False),
         (tb.Clamped(2.0), True, True),
         (tb.ClampedJoint(), True, True),
-        (tb.Containment(50.0), True, True),
+        (tb.Containment(50.0, margin=0.0), True, True),
     ]
 
 

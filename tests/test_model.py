@@ -137,10 +137,10 @@ def test_a_term_with_a_wrong_output_is_refused_at_construction(case):
     fn, error, message = BROKEN_TERMS[case]
     lat = tb.CartesianLattice(2, 3, 4, 2.0)
     with pytest.raises(error, match=message):
-        tb.Model(lat, [tb.Bending(), _Custom(fn)], boundary=tb.Pinned(), dtype=torch.float32)
+        tb.Model(lat, [tb.Bending(), _Custom(fn)], boundary=tb.Pinned(1e3), dtype=torch.float32)
     # the same model with a well-behaved term builds, in float32 and float64, and solves
     for dtype in (torch.float32, torch.float64):
-        model = tb.Model(lat, [tb.Bending(), _Custom(_good)], boundary=tb.Pinned(), dtype=dtype)
+        model = tb.Model(lat, [tb.Bending(), _Custom(_good)], boundary=tb.Pinned(1e3), dtype=dtype)
         assert model.energy(model.initial_state(0)).shape == ()
 
 

@@ -218,7 +218,7 @@ def test_pinned_column_at_four_euler_loads_from_the_first_mode_ends_stable():
     """At 4 P_cr the first-mode shape is a saddle of this twist-free model (two
     negative eigenvalues, out of plane and in plane); L-BFGS stops on it, the
     certificate says so, and the escape ends on a certified minimum."""
-    model = rod(32, 4 * PI2, tb.Pinned())
+    model = rod(32, 4 * PI2, tb.Pinned(1e3))
     q0 = first_mode(model)
     stuck = tb.minimize(model, q0, method="lbfgs", gtol=1e-7, escape=False)
     assert stuck.status == "saddle"
@@ -230,9 +230,9 @@ def test_pinned_column_at_four_euler_loads_from_the_first_mode_ends_stable():
 
 
 def test_auto_plan_rules():
-    filament = rod(64, 1.0, tb.Pinned())
+    filament = rod(64, 1.0, tb.Pinned(1e3))
     assert minimize_module.auto_plan(filament, 1e-8) == [("newton", 1e-8)]
-    assert minimize_module.auto_plan(rod(128, 1.0, tb.Pinned()), 1e-8) == [("newton_krylov", 1e-8)]
+    assert minimize_module.auto_plan(rod(128, 1.0, tb.Pinned(1e3)), 1e-8) == [("newton_krylov", 1e-8)]
     big = tb.Model(tb.AxisymmetricLattice(3, 8, 8, 1.4), [tb.Bending(0.01, 0.1), tb.Springs(0.07)])
     asm = HessianAssembler(big)
     assert asm.num_products * asm.N > minimize_module.NEWTON_WORK
@@ -264,7 +264,7 @@ def test_newton_batch_equals_loop():
 
 
 def test_minimize_accepts_numpy_scalars_any_layout_and_refuses_bad_types():
-    model = rod(8, 0.5 * PI2, tb.Pinned())
+    model = rod(8, 0.5 * PI2, tb.Pinned(1e3))
     q0 = model.initial_state(0)
     perm = q0.permute(2, 1, 0).contiguous().permute(2, 1, 0)  # same values, permuted strides
     assert not perm.is_contiguous()

@@ -35,7 +35,7 @@ def all_terms(kind):
              tb.RotationLoad(0.2)]
     terms.append(tb.PinchLoad(0.4, 0.25) if kind == "cartesian" else tb.RadialPinchLoad(0.35))
     if kind == "axisymmetric":
-        terms.append(tb.Containment(3.0))
+        terms.append(tb.Containment(3.0, margin=0.0))
     return terms, [tb.Pinned(3.0, twist=0.3), tb.ClampedJoint(end="base"), tb.Clamped(2.0, end="far")]
 
 
@@ -199,11 +199,11 @@ def test_coupling_conversion_matches_the_thesis_springs_at_small_strain():
 def test_scaling_is_named():
     lat = tb.CartesianLattice(1, 2, 3, 1.0)
     with pytest.raises(ValueError, match=r"scaling must be one of \('per_length', 'thesis'\), got 'node'"):
-        tb.Model(lat, [tb.Springs()], scaling="node")
+        tb.Model(lat, [tb.Springs(1e-4)], scaling="node")
     with pytest.raises(ValueError, match=r"cut must be one of \('achiral', 'thesis'\), got 'left'"):
-        tb.NonOverlap(cut="left")
+        tb.NonOverlap(1e-3, cut="left")
     with pytest.raises(ValueError, match="link_strains is the per_length coupling"):
-        m = tb.Model(lat, [tb.Springs()], scaling="thesis")
+        m = tb.Model(lat, [tb.Springs(1e-4)], scaling="thesis")
         m.term("springs").link_strains(m.geometry(m.reference_state()))
     with pytest.raises(ValueError, match="d0 and r must be > 0"):
         thesis_equivalent(1.0, 1.0, 0.0, 0.1)
@@ -269,7 +269,7 @@ def symmetric_scene(lat, nrot=0.2, twist=0.3, clamp=True, cut="achiral", scaling
     if lat.kind == "cartesian":
         terms.append(tb.PinchLoad(*pinch))
     else:
-        terms += [tb.RadialPinchLoad(0.35), tb.Containment(3.0)]
+        terms += [tb.RadialPinchLoad(0.35), tb.Containment(3.0, margin=0.0)]
     bcs = [tb.Pinned(3.0, twist=twist), tb.ClampedJoint(end="base")] + ([tb.Clamped(2.0, end="far")] if clamp else [])
     return tb.Model(lat, terms, boundary=bcs, scaling=scaling)
 

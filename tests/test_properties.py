@@ -189,9 +189,9 @@ def _bad_coefficients():
     def test(which, value):
         assume(not (which == "k_diag" and value is None))  # None: k_diag = k, the default
         makers = {"b_int": lambda v: tb.Bending(b_int=v), "b_ext": lambda v: tb.Bending(b_ext=v),
-                  "k": lambda v: tb.Springs(k=v), "k_diag": lambda v: tb.Springs(k_diag=v),
-                  "c1": lambda v: tb.NonOverlap(c1=v), "c2": lambda v: tb.NonOverlap(c2=v),
-                  "c3": lambda v: tb.Pinned(c3=v), "c": lambda v: tb.Containment(c=v)}
+                  "k": lambda v: tb.Springs(k=v), "k_diag": lambda v: tb.Springs(1e-4, k_diag=v),
+                  "c1": lambda v: tb.NonOverlap(c1=v, c2=1.0), "c2": lambda v: tb.NonOverlap(1e-3, c2=v),
+                  "c3": lambda v: tb.Pinned(c3=v), "c": lambda v: tb.Containment(c=v, margin=0.0)}
         _refused(lambda: makers[which](value), which)
     return test
 

@@ -102,7 +102,7 @@ def rotation_loop(x, base, boundary, axis, nrot):
 
 def terms():
     return [tb.Bending(0.3, 2.0), tb.Springs(0.7, k_diag=0.4), tb.NonOverlap(0.05, 1.3), tb.AxialLoad(0.6),
-            tb.RadialPinchLoad(0.35), tb.RotationLoad(0.2), tb.Containment(3.0), tb.Pinned(3.0, twist=0.3),
+            tb.RadialPinchLoad(0.35), tb.RotationLoad(0.2), tb.Containment(3.0, margin=0.0), tb.Pinned(3.0, twist=0.3),
             tb.Clamped(2.0), tb.ClampedJoint()]
 
 

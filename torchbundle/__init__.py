@@ -4,6 +4,7 @@ A PyTorch implementation of the discrete-rod bundle model of the thesis
 *Deformation of Filament Bundles*, as written down in ``docs/model.md``. Build a :class:`Model` from a lattice,
 energy terms and boundary conditions, then :func:`minimize` it.
 """
+from . import defaults  # tb.defaults: the material presets, choice lists and tolerances
 from .boundary import BoundaryCondition, Clamped, ClampedJoint, Pinned
 from .energy import (AxialLoad, Bending, Containment, EnergyTerm, NonOverlap, PinchLoad, RadialPinchLoad,
                      RotationLoad, Springs)
@@ -30,7 +31,7 @@ __all__ = [
     "BoundaryCondition", "Pinned", "Clamped", "ClampedJoint",
     "Model", "Geometry", "tangents", "positions", "compile", "uncompile", "is_compiled",
     "minimize", "Result", "IterationInfo", "NonFiniteError", "grad_rms", "scipy_objective", "scipy_hessp",
-    "testing", "load_result", "ResultFileError", "analysis", "stability", "implicit",
+    "defaults", "testing", "load_result", "ResultFileError", "analysis", "stability", "implicit",
     "implicit_equilibrium", "NotAMinimumError", "fit", "FitResult", "Observation", "continuation",
     "seed_consistency", "__version__",
 ]

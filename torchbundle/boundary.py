@@ -13,12 +13,14 @@ clamped–clamped    ``ClampedJoint()``, ``Pinned()``             4π²B/L²
 =================  ==========================================  ==============
 
 (tests/test_boundary.py measures each, O(1/n²) with the joint clamp;
-docs/model-physics.md §4.)
+docs/model-physics.md §4.) The penalties' ``c3`` defaults to 100
+(``torchbundle.defaults.C3``, the value both calibrations chose).
 """
 from __future__ import annotations
 
 import torch
 
+from .defaults import C3, CLAMP, CLAMPS
 from .energy.base import EnergyTerm, per_scene
 from .geometry import Geometry, half_angle_ratio
 
@@ -53,7 +55,7 @@ class Pinned(BoundaryCondition):
 
     name = "pinned"
 
-    def __init__(self, c3=1e3, twist=0.0, end: str = "far"):
+    def __init__(self, c3=C3, twist=0.0, end: str = "far"):
         super().__init__()
         self.coefficient("c3", c3, nonnegative=True, label="c3")
         self.coefficient("twist", twist, nonnegative=False, label="twist")
@@ -86,7 +88,7 @@ class Clamped(BoundaryCondition):
 
     name = "clamped"
 
-    def __init__(self, c3=1e3, end: str = "both"):
+    def __init__(self, c3=C3, end: str = "both"):
         super().__init__()
         self.coefficient("c3", c3, nonnegative=True, label="c3")
         self.end = check_end(end)
@@ -130,17 +132,15 @@ class ClampedJoint(BoundaryCondition):
         return (4.0 / geom.lattice.r) * (b * rho).sum(-1)
 
 
-#: How a clamped end is modelled (``clamp``'s values; the command line's ``bc.clamp``).
-CLAMPS = ("penalty", "joint")
-
-
-def clamp(kind: str = "penalty", c3=1e3, end: str = "both") -> BoundaryCondition:
-    """The clamp of the ends ``end``: ``kind="penalty"`` is the thesis's
-    :class:`Clamped` ``(c3, end)``, ``"joint"`` is :class:`ClampedJoint`
-    ``(end)`` (``c3`` unused: its stiffness is the model's bending). The
-    command line's bc options place it (``conf/term_catalogue/clamp.yaml``,
-    ``kind: ${bc.clamp}``), so ``bc.clamp=joint`` turns every clamped end of
-    any bc option into the O(1/n²) joint clamp."""
+def clamp(kind: str = CLAMP, c3=C3, end: str = "both") -> BoundaryCondition:
+    """The clamp of the ends ``end``: ``kind="joint"`` (the default, as
+    ``bc.clamp``'s) is :class:`ClampedJoint` ``(end)`` (``c3`` unused: its
+    stiffness is the model's bending), ``"penalty"`` is the thesis's
+    :class:`Clamped` ``(c3, end)``; the kinds are :data:`CLAMPS`
+    (torchbundle/defaults.py). The command line's bc options place it
+    (``conf/term_catalogue/clamp.yaml``, ``kind: ${bc.clamp}``), so
+    ``bc.clamp=penalty`` turns every clamped end of any bc option into the
+    thesis's O(1/n) penalty clamp."""
     kind = getattr(kind, "value", kind)  # a config's Enum member
     if kind not in CLAMPS:
         raise ValueError(f"clamp must be one of {CLAMPS}, got {kind!r}")

@@ -27,6 +27,7 @@ import torch
 
 from ._checks import check_ints, check_number, check_reals
 from .analysis.classify import Thresholds, classify
+from .defaults import GTOL
 from .model import Model
 from .solvers import minimize
 
@@ -127,7 +128,7 @@ def _node_change(model: Model, q1: torch.Tensor, q0: torch.Tensor) -> torch.Tens
 
 
 def continuation(build: Callable[[float], Model], loads: Sequence[float], q0: torch.Tensor, *, down: bool = False,
-                 method: str = "auto", gtol: float = 1e-5, max_iter: int = 10000, time_limit: float | None = None,
+                 method: str = "auto", gtol: float = GTOL, max_iter: int = 10000, time_limit: float | None = None,
                  eigs: int = 1, eig_method: str = "auto", escape: bool = True,
                  jump: float = 0.1, hysteresis_tol: float = 0.01,
                  thresholds: Thresholds | None = None,
@@ -257,7 +258,7 @@ class Consistency:
 
 
 def seed_consistency(build: Callable, loads: Sequence[float], seeds: Sequence[int], *, label: str = "breakthrough",
-                     level: float = 0.5, amplitude: float = 0.05, gtol: float = 1e-5, max_iter: int = 10000,
+                     level: float = 0.5, amplitude: float = 0.05, gtol: float = GTOL, max_iter: int = 10000,
                      time_limit: float | None = None, thresholds: Thresholds | None = None,
                      all_at_once: bool = False, callback: Callable | None = None) -> Consistency:
     """Critical load by seed consistency (thesis 8.2.2).

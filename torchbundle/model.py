@@ -10,6 +10,7 @@ from torch import nn
 
 from ._checks import check_nonnegative, is_integer
 from .boundary import BoundaryCondition, ClampedJoint
+from .defaults import SCALING
 from .energy.base import EnergyTerm, check_scaling
 from .energy.bending import Bending
 from .geometry import Geometry
@@ -82,7 +83,7 @@ class Model(nn.Module):
     """
 
     def __init__(self, lattice: Lattice, terms: Sequence[EnergyTerm] = (), boundary=None, *,
-                 skip_zero: bool = False, dtype: torch.dtype = torch.float64, scaling: str = "per_length"):
+                 skip_zero: bool = False, dtype: torch.dtype = torch.float64, scaling: str = SCALING):
         super().__init__()
         if not isinstance(lattice, Lattice):
             raise TypeError(f"lattice must be a torchbundle Lattice, got {type(lattice).__name__}")

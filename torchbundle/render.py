@@ -26,10 +26,11 @@ import numpy as np
 import torch
 
 from ._optional import figure, require
+from .defaults import RENDER_FIELDS
 from .geometry import half_angle_ratio
 from .io import atomic_path
 
-FIELDS = ("curvature", "displacement", "radial_displacement", "x")
+FIELDS = RENDER_FIELDS  # the one list (torchbundle/defaults.py)
 _OSMESA_WINDOW = "vtkOSOpenGLRenderWindow"
 _EGL_WINDOW = "vtkEGLRenderWindow"
 INSTALL_HINT = (

@@ -25,6 +25,7 @@ import torch
 
 from ._checks import check_reals, is_real
 from .boundary import Pinned
+from .defaults import GTOL
 from .model import Model
 from .solvers import Result, minimize
 
@@ -76,7 +77,7 @@ def torque(model: Model, q: torch.Tensor) -> torch.Tensor:
     return g.detach()
 
 
-def sweep(model: Model, angles: Sequence[float], q0: torch.Tensor, *, method: str = "scipy", gtol: float = 1e-5,
+def sweep(model: Model, angles: Sequence[float], q0: torch.Tensor, *, method: str = "scipy", gtol: float = GTOL,
           max_iter: int = 10000, time_limit: float | None = None,
           callback: Callable[[int, float, Result], None] | None = None) -> dict:
     """Continuation in twist: solve at ``angles[0]`` from ``q0``, then at each

@@ -170,7 +170,7 @@ def pyelastica_column(n_elements: int, tol: float = 0.01, max_steps: int = 600_0
 
 
 PE_KICK_SEEDS = 3  # PyElastica runs from random kicks (3-10 s each)
-C3 = 1e3  # Pinned's default; the pin's lateral reaction vanishes at the elastica, so c3 does not move it
+C3 = 1e3  # Pinned's default until 2026-12 (now 100); the pin's lateral reaction vanishes at the elastica, so c3 does not move it
 
 
 def main(quick: bool = False) -> dict:

@@ -172,7 +172,7 @@ def filaments(cap: float) -> list:
 def saddle() -> list:
     n, P = 32, math.pi ** 2
     model = tb.Model(tb.CartesianLattice(1, 1, n, 1.0), [tb.Bending(1.0, 1.0), tb.AxialLoad(4 * P)],
-                     boundary=tb.Pinned())
+                     boundary=tb.Pinned(1e3))  # c3 as measured (the default was 1e3 then)
     s = (torch.arange(n, dtype=torch.float64) + 0.5) / n
     q0 = torch.zeros(model.state_shape, dtype=torch.float64)
     q0[0, 0] = 0.01 * math.pi * torch.cos(math.pi * s)

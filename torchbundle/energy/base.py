@@ -105,6 +105,7 @@ import torch
 from torch import nn
 
 from .._checks import as_coefficient
+from ..defaults import SCALINGS  # the one list of scalings (torchbundle/defaults.py)
 from ..geometry import Geometry
 from ..lattice import Lattice
 
@@ -230,7 +231,6 @@ def zero_energy(geom: Geometry) -> torch.Tensor:
     ``0 * q.sum()`` it stays 0 at a non-finite ``q``."""
     return geom.q[..., :0].sum((-1, -2, -3))
 
-SCALINGS = ("per_length", "thesis")
 
 
 def check_scaling(scaling) -> str:

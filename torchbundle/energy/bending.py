@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import torch
 
+from ..defaults import B_EXT, B_INT
 from ..geometry import Geometry, chord_ratio, half_angle_ratio
 from .base import EnergyTerm, per_scene
 
@@ -16,7 +17,7 @@ class Bending(EnergyTerm):
 
     name = "bending"
 
-    def __init__(self, b_int=0.01, b_ext=0.1):
+    def __init__(self, b_int=B_INT, b_ext=B_EXT):
         super().__init__()
         self.coefficient("b_int", b_int, nonnegative=True, label="b_int")
         self.coefficient("b_ext", b_ext, nonnegative=True, label="b_ext")

@@ -13,6 +13,7 @@ import torch
 
 from ..geometry import Geometry, safe_norm
 from .._checks import check_nonnegative
+from ..defaults import CONTAINMENT_C, CONTAINMENT_MARGIN
 from .base import EnergyTerm, node_weights, zero_energy
 
 
@@ -125,14 +126,17 @@ class Containment(EnergyTerm):
     shape ``(...)``.
 
     Args:
-        c: penalty stiffness (energy / length²), ≥ 0, scalar or (S,).
+        c: penalty stiffness (energy / length²), ≥ 0, scalar or (S,);
+            default 100 (``torchbundle.defaults.CONTAINMENT_C``, the term
+            catalogue's: docs/containment.md).
         margin: keep interior nodes this far (along the ray) inside the
-            sheath, ≥ 0 (default 0). Must leave the reference state inside.
+            sheath, ≥ 0 (default 0.05, ``CONTAINMENT_MARGIN``). Must leave
+            the reference state inside.
     """
 
     name = "containment"
 
-    def __init__(self, c=1.0, margin: float = 0.0):
+    def __init__(self, c=CONTAINMENT_C, margin: float = CONTAINMENT_MARGIN):
         super().__init__()
         self.coefficient("c", c, nonnegative=True, label="c")
         self.margin = check_nonnegative("margin", margin)

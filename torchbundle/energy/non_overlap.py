@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import torch
 
+from ..defaults import C2, CUT, CUTS  # the one list of cuts, the defaults (torchbundle/defaults.py)
 from ..geometry import Geometry
 from .base import EnergyTerm, per_scene, slice_weight, zero_energy
 
@@ -72,7 +73,6 @@ def _prism_cuts():
 
 
 PRISM_TETS_ACHIRAL, PRISM_WEIGHTS_ACHIRAL = _prism_cuts()
-CUTS = ("achiral", "thesis")
 
 
 def cut_tetrahedra(cell_size: int, cut: str = "thesis") -> tuple[tuple, tuple]:
@@ -160,11 +160,16 @@ class NonOverlap(EnergyTerm):
     cut). ``s``: the slice weight of the model's ``scaling``, the edge length
     ``r`` for ``"per_length"`` (``C1`` is then per unit length of each cell)
     and 1 for ``"thesis"`` (per slice).
+
+    ``c1`` has no default: its calibrated value depends on the form, 0.1 per
+    unit length (``torchbundle.defaults.PER_LENGTH``) and 1e-3 per slice
+    (``THESIS_PER_NODE``); ``c2`` defaults to 4, the value both chose
+    (docs/model.md §7).
     """
 
     name = "non_overlap"
 
-    def __init__(self, c1=1e-3, c2=1.0, signed: bool = True, cut: str = "achiral"):
+    def __init__(self, c1, c2=C2, signed: bool = True, cut: str = CUT):
         super().__init__()
         self.coefficient("c1", c1, nonnegative=True, label="c1")
         self.coefficient("c2", c2, nonnegative=True, label="c2")

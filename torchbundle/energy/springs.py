@@ -64,7 +64,10 @@ def _length(v: torch.Tensor, dim: int) -> torch.Tensor:
 
 class Springs(EnergyTerm):
     """The coupling of every lattice pair ``(a, b)``; stiffnesses ``k`` and
-    ``k_diag`` (default ``k``).
+    ``k_diag`` (default ``k``). ``k`` has no default: its calibrated value
+    depends on the form, 0.15 per unit length (with ``k_diag = 0.03``,
+    ``torchbundle.defaults.PER_LENGTH``) and 0.07 per node
+    (``THESIS_PER_NODE``; docs/model.md §7).
 
     ``scaling="per_length"`` (the model's default): with ``m_k = x[k-1] +
     (r/2) t_k`` the midpoint of edge ``k``, ``Δ_k = m[b,k] - m[a,k]``,
@@ -89,7 +92,7 @@ class Springs(EnergyTerm):
 
     name = "springs"
 
-    def __init__(self, k=1e-4, k_diag=None):
+    def __init__(self, k, k_diag=None):
         super().__init__()
         self.coefficient("k", k, nonnegative=True, label="k")
         self.coefficient("k_diag", k if k_diag is None else k_diag, nonnegative=True, label="k_diag")

@@ -36,6 +36,7 @@ from typing import Callable
 import torch
 
 from .._checks import check_number
+from ..defaults import GTOL
 from .result import IterationInfo, NonFiniteError, Result
 
 STATUS = {0: "running", 1: "converged", 2: "stalled (no decrease; gradient RMS above gtol)", 3: "reached max_iter",
@@ -253,7 +254,7 @@ def lbfgs_fns(fg_all: Callable, fg: Callable, *, gtol: float, history_size: int 
     return init_fn, apply_fn
 
 
-def batched_lbfgs(model, q0, *, gtol=1e-5, max_iter=10000, time_limit=None, history_size=10, callback=None,
+def batched_lbfgs(model, q0, *, gtol=GTOL, max_iter=10000, time_limit=None, history_size=10, callback=None,
                   on_nonfinite="raise", c1=1e-4, max_backtracks=40, patience=30, subset=None, chunk=None) -> Result:
     """Minimise each scene of ``q0`` (S, 2, F, n) independently. See :func:`torchbundle.minimize`.
 

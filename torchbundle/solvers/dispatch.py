@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from .._checks import is_integer, is_real
+from ..defaults import GTOL
 from ..model import Model
 from .batched import batched_lbfgs
 from .certify import certify as _certify
@@ -58,7 +59,7 @@ def _number(name, v, *, integer=False, what=None):
     return float(v)
 
 
-def minimize(model: Model, q0, method: str = "auto", gtol: float = 1e-5, max_iter: int = 10000,
+def minimize(model: Model, q0, method: str = "auto", gtol: float = GTOL, max_iter: int = 10000,
              time_limit: float | None = None, history_size: int = 10, callback: Callable | None = None,
              on_nonfinite: str = "raise", coordinates: str = "edges", certify: bool = True,
              escape: bool = True, implicit: bool = False, memory_limit: float | None = None) -> Result:
