@@ -103,11 +103,13 @@ def test_defaults_and_schema():
     top = OmegaConf.load(CONF / "config.yaml")
     for group, option in (("lattice", "axisymmetric"), ("bc", "clamped_clamped"), ("solver", "auto"),
                           ("render", "on")):
-        for k, v in OmegaConf.load(CONF / group / f"{option}.yaml").items():
+        for k, v in OmegaConf.to_container(OmegaConf.load(CONF / group / f"{option}.yaml"), resolve=False).items():
             if k != "defaults":
-                assert cfg[group][k] == v, (group, k)
+                assert OmegaConf.to_container(cfg[group], resolve=False)[k] == v, (group, k)
     for k, v in OmegaConf.load(CONF / "material" / "per_length.yaml").items():
-        assert cfg.material[k] == v and (isinstance(cfg.material[k], float) or k in ("scaling", "cut", "thesis_n")), k
+        assert cfg.material[k] == v and (isinstance(cfg.material[k], float) or k in ("scaling", "cut", "lattice_length")), k
+    # the lattice's length is the material's calibrated one (tests/test_defaults.py checks every preset)
+    assert cfg.lattice.length == cfg.material.lattice_length.axisymmetric == 1.15
     assert str(cfg.material.scaling.value) == "per_length" and str(cfg.material.cut.value) == "achiral"
     assert str(cfg.bc.clamp.value) == "joint"
     for k, v in OmegaConf.to_container(top.loads, resolve=False).items():
@@ -123,9 +125,10 @@ def test_defaults_and_schema():
     assert cfg.seed == 0 and cfg.job == "solve" and cfg.params == {} and cfg.terms == []
     assert cfg.render.field == "curvature" and cfg.dtype == "float64" and cfg.threads == 1 and cfg.resume is True
     cart = make_cfg("lattice=cartesian")
-    for k, v in OmegaConf.load(CONF / "lattice" / "cartesian.yaml").items():
+    for k, v in OmegaConf.to_container(OmegaConf.load(CONF / "lattice" / "cartesian.yaml"), resolve=False).items():
         if k != "defaults":
-            assert cart.lattice[k] == v, k
+            assert OmegaConf.to_container(cart.lattice, resolve=False)[k] == v, k
+    assert cart.lattice.length == cart.material.lattice_length.cartesian == 1.9
     assert SolverConfig().time_limit is None and SolverConfig().gtol == 1e-5
     # The default solver is auto with no wall-clock limit.
     assert cfg.solver.method == "auto" and cfg.solver.time_limit is None
@@ -149,7 +152,7 @@ def test_one_source_of_defaults():
 def test_terms_override_from_the_command_line(tmp_path):
     """terms= is a plain list (the catalogue group is term_catalogue), so an
     override replaces it."""
-    cfg = make_cfg("terms=[{_target_: torchbundle.Containment, c: 5.0}]", "loads.np=0")
+    cfg = make_cfg("terms=[{_target_: torchbundle.Containment, c: 5.0, margin: 0.0}]", "loads.np=0")
     m = cli.build_model(cfg)
     assert float(m.term("containment").c) == 5.0
 
@@ -598,10 +601,11 @@ def test_tb_per_node_reads_a_thesis_load_per_node_and_names_what_it_needs():
 
 def test_material_thesis_per_node_is_the_2026_calibration():
     """material=thesis_per_node rebuilds the per-node model the thesis scenes had before the
-    recalibration: per-node sums, chiral cut, penalty clamp, K = 0.07, C1 = 1e-3 (energy to the bit
-    at a random state against the model written out by hand)."""
-    cfg = make_cfg("experiment=thesis/fig8_3_torsional", "material=thesis_per_node", "lattice.length=1.4")
-    assert str(cfg.bc.clamp.value) == "penalty" and cfg.loads.np == 0.1
+    recalibration: per-node sums, chiral cut, penalty clamp, K = 0.07, C1 = 1e-3 and the length
+    L = 1.4 it was calibrated at, by itself (energy to the bit at a random state against the model
+    written out by hand)."""
+    cfg = make_cfg("experiment=thesis/fig8_3_torsional", "material=thesis_per_node")
+    assert str(cfg.bc.clamp.value) == "penalty" and cfg.loads.np == 0.1 and cfg.lattice.length == 1.4
     m = cli.build_model(cfg)
     lat = tb.AxisymmetricLattice(5, 15, 12, 1.4)
     ref = tb.Model(lat, [tb.Bending(0.01, 0.1), tb.Springs(0.07), tb.NonOverlap(1e-3, 4.0, cut="thesis"),

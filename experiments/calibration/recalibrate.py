@@ -37,7 +37,7 @@ import torchbundle as tb
 
 HERE = pathlib.Path(__file__).resolve().parent
 RESULTS = HERE / "results" / "recalibrate.json"
-N0 = 12
+N0 = tb.defaults.THESIS_N
 KD_RATIO = 0.2
 B_INT, B_EXT, C3 = 0.01, 0.1, 100.0
 

@@ -47,7 +47,7 @@ HERE = pathlib.Path(__file__).resolve().parent
 RESULTS = HERE / "results" / "remeasure.json"
 STATES = HERE / "results" / "remeasure"
 DIRECT = False  # --direct: the command line's defaults as they are
-N0 = 12  # the calibration's n
+N0 = tb.defaults.THESIS_N  # the calibration's n (12)
 THESIS = cli.CONF_DIR / "experiment" / "thesis"
 SCENES = sorted(p.stem for p in THESIS.glob("*.yaml"))
 # The N_p = 0.2 breakthrough onset (thesis 8.2.2: "an increasing lateral load from 0.61 to 0.64 to a
@@ -90,9 +90,9 @@ def make_cfg(overrides):
 
 
 # The per-node calibration this script converts (the command line's defaults until the
-# recalibration of docs/calibration.md): conf/material/thesis_per_node.yaml, with the bundle
-# lengths and the two scenes' own per-node K it was calibrated with.
-PER_NODE_LENGTH = {"axisymmetric": 1.4, "cartesian": 2.5, "fig6_4_internal": 3.2}
+# recalibration of docs/calibration.md): conf/material/thesis_per_node.yaml (tb.defaults.THESIS_PER_NODE),
+# which brings the bundle lengths it was calibrated with, and the two scenes' own per-node K.
+PER_NODE_LENGTH = {**tb.defaults.THESIS_PER_NODE.lattice_length, "fig6_4_internal": 3.2}
 PER_NODE_K = {"fig6_11_divergence": 1e-4, "fig6_12_stiff_springs": 1e-3}
 
 

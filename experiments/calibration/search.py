@@ -165,10 +165,11 @@ PHASES = {
 }
 
 
-# The chosen defaults (torchbundle/conf/config.yaml material, torchbundle/conf/lattice/*.yaml).
-CHOSEN = dict(b_int=0.01, b_ext=0.1, k=0.07, c1=1e-3, c2=4.0, c3=100.0)
-CHOSEN_LATTICE = {"axisymmetric": dict(size=(5, 15), n=12, length=1.4),
-                  "cartesian": dict(size=(5, 5), n=12, length=2.5)}
+# The values this search chose: the 2026 per-node calibration (material=thesis_per_node,
+# tb.defaults.THESIS_PER_NODE, its material and its lengths).
+CHOSEN = {k: getattr(tb.defaults.THESIS_PER_NODE, k) for k in ("b_int", "b_ext", "k", "c1", "c2", "c3")}
+CHOSEN_LATTICE = {"axisymmetric": dict(size=(5, 15), n=12, length=tb.defaults.THESIS_PER_NODE.lattice_length["axisymmetric"]),
+                  "cartesian": dict(size=(5, 5), n=12, length=tb.defaults.THESIS_PER_NODE.lattice_length["cartesian"])}
 # Scenario configs that override a lattice value (torchbundle/conf/experiment/thesis/).
 SCENARIO_LATTICE = {"fig6_4_internal": dict(length=3.2)}
 

@@ -8,7 +8,11 @@ a fixed set of choices (the :class:`enum.Enum` fields: ``solver.method``,
 ``solver.coordinates``, ``render.field``, ``dtype``, ``bc.clamp``,
 ``material.scaling``, ``material.cut``) fails at start-up with
 the key and the allowed values, before any folder is made
-(:mod:`torchbundle.app.main`). Ranges and scene compatibility are checked by
+(:mod:`torchbundle.app.main`). Each enum is built from the library's one
+tuple of its values (``torchbundle/defaults.py``, the solvers' method table
+and coordinates), and the schema's defaults are the library's
+(``torchbundle.defaults``: ``GTOL``, ``THESIS_N``, the default material's
+scaling, cut and clamp). Ranges and scene compatibility are checked by
 :func:`torchbundle.app.cli.validate`.
 
 The scene is built by Hydra's ``instantiate``: the lattice node, each of
@@ -16,7 +20,11 @@ The scene is built by Hydra's ``instantiate``: the lattice node, each of
 values of a scene (material, lattice sizes, loads) live once in the YAML
 files under ``torchbundle/conf``: the term catalogue
 (``conf/term_catalogue/``) interpolates ``material.*`` and ``loads.*``, so
-``material.b_int=0.02`` reaches ``Bending``.
+``material.b_int=0.02`` reaches ``Bending``, and ``lattice.length`` of the
+axisymmetric and Cartesian lattices interpolates
+``material.lattice_length``, so a material brings the lengths it was
+calibrated at. ``tests/test_defaults.py`` checks every YAML value and
+schema default against its source in the library.
 """
 from __future__ import annotations
 
@@ -30,7 +38,9 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 
-from ..solvers.registry import names as _solver_names  # noqa: E402
+from .. import defaults as _defaults
+from ..solvers.dispatch import COORDINATES as _COORDINATES
+from ..solvers.registry import names as _solver_names
 
 
 class _Choice(str, enum.Enum):
@@ -42,40 +52,20 @@ class _Choice(str, enum.Enum):
     __format__ = str.__format__
 
 
-# The library's method table (torchbundle/solvers/registry.py) is the one list of methods.
-SolverMethod = _Choice("SolverMethod", [(m, m) for m in _solver_names()])
+def _choices(name: str, values) -> type[_Choice]:
+    """The choice enum ``name`` of the library's tuple ``values``, in its order."""
+    return _Choice(name, [(v, v) for v in values])
 
 
-class Coordinates(_Choice):
-    edges = "edges"
-    joints = "joints"
-
-
-class RenderField(_Choice):
-    curvature = "curvature"
-    displacement = "displacement"
-    radial_displacement = "radial_displacement"
-    x = "x"
-
-
-class Scaling(_Choice):
-    per_length = "per_length"
-    thesis = "thesis"
-
-
-class Cut(_Choice):
-    achiral = "achiral"
-    thesis = "thesis"
-
-
-class Clamp(_Choice):
-    penalty = "penalty"
-    joint = "joint"
-
-
-class DType(_Choice):
-    float64 = "float64"
-    float32 = "float32"
+# Every choice list is the library's one tuple: the method table (torchbundle/solvers/registry.py),
+# the solvers' coordinates (torchbundle/solvers/dispatch.py) and torchbundle/defaults.py.
+SolverMethod = _choices("SolverMethod", _solver_names())
+Coordinates = _choices("Coordinates", _COORDINATES)
+RenderField = _choices("RenderField", _defaults.RENDER_FIELDS)
+Scaling = _choices("Scaling", _defaults.SCALINGS)
+Cut = _choices("Cut", _defaults.CUTS)
+Clamp = _choices("Clamp", _defaults.CLAMPS)
+DType = _choices("DType", _defaults.DTYPES)
 
 
 def plain(v):
@@ -83,8 +73,7 @@ def plain(v):
     return v.value if isinstance(v, enum.Enum) else v
 
 
-LATTICE_KINDS = ("cartesian", "axisymmetric", "triangulated", "hexagonal")
-DTYPES = tuple(d.value for d in DType)
+DTYPES = _defaults.DTYPES
 
 
 @dataclass
@@ -130,7 +119,7 @@ class HexagonalLatticeConfig:
     ``1 + 3 rings (rings + 1)`` filaments ``spacing`` apart."""
 
     _target_: str = MISSING
-    rings: int = 2
+    rings: int = MISSING
     n: int = MISSING
     length: float = MISSING
     spacing: float = 1.0
@@ -138,6 +127,7 @@ class HexagonalLatticeConfig:
 
 LATTICE_SCHEMAS = {"cartesian": CartesianLatticeConfig, "axisymmetric": AxisymmetricLatticeConfig,
                    "triangulated": TriangulatedLatticeConfig, "hexagonal": HexagonalLatticeConfig}
+LATTICE_KINDS = tuple(LATTICE_SCHEMAS)
 
 
 @dataclass
@@ -157,10 +147,13 @@ class LoadsConfig:
 class MaterialConfig:
     """Stiffnesses and penalties (docs/model.md §3–4): bending ``b_int``/``b_ext``,
     springs ``k`` (diagonals ``k_diag``, default ``k``), non-overlap ``c1``,
-    ``c2`` (``signed`` tetrahedron volumes), end penalty ``c3``. The one
-    source of these defaults is the ``material`` group (``conf/material/``:
-    ``per_length``, the default, or ``thesis_per_node``); the term catalogue
-    interpolates them."""
+    ``c2`` (``signed`` tetrahedron volumes), end penalty ``c3``; and the
+    bundle lengths the material was calibrated at, ``lattice_length`` by
+    lattice kind, which ``lattice.length`` of ``lattice=axisymmetric`` and
+    ``cartesian`` follows. The ``material`` group (``conf/material/``:
+    ``per_length``, the default, or ``thesis_per_node``) writes out the
+    presets of ``torchbundle.defaults.MATERIALS`` (tests/test_defaults.py
+    checks that they agree); the term catalogue interpolates them."""
 
     b_int: float = MISSING
     b_ext: float = MISSING
@@ -174,13 +167,17 @@ class MaterialConfig:
     # and the non-overlap cut ("Achiral non-overlap cut"): per_length and
     # achiral, in which the defaults were calibrated (docs/calibration.md);
     # thesis/thesis is the thesis's per-node form and chiral cut.
-    scaling: Scaling = Scaling.per_length
-    cut: Cut = Cut.achiral
+    scaling: Scaling = Scaling[_defaults.MATERIAL.scaling]
+    cut: Cut = Cut[_defaults.MATERIAL.cut]
     # The resolution at which a per-node value written ${tb_per_node:v} (the
     # thesis's loads in conf/experiment/thesis/) is read: with
     # scaling=per_length it is v * thesis_n / lattice.length, the same total
     # force on a filament as v on each of thesis_n nodes; with scaling=thesis, v.
-    thesis_n: int = 12
+    thesis_n: int = _defaults.THESIS_N
+    # the bundle lengths it was calibrated at (conf/lattice/{axisymmetric,cartesian}.yaml read them);
+    # a material of your own without them gets the default material's
+    lattice_length: Dict[str, float] = dataclasses.field(
+        default_factory=lambda: dict(_defaults.MATERIAL.lattice_length))
 
 
 @dataclass
@@ -205,7 +202,7 @@ class BCConfig:
     about +x (radians)."""
 
     kind: str = MISSING
-    clamp: Clamp = Clamp.joint
+    clamp: Clamp = Clamp[_defaults.MATERIAL.clamp]
     twist: float = 0.0
     conditions: Dict[str, Any] = dataclasses.field(default_factory=dict)
 
@@ -221,7 +218,7 @@ class SolverConfig:
     compiled)."""
 
     method: SolverMethod = SolverMethod.auto
-    gtol: float = 1e-5
+    gtol: float = _defaults.GTOL
     max_iter: int = 10000
     time_limit: Optional[float] = None
     history_size: int = 10
@@ -321,7 +318,7 @@ def per_node(value, *, _root_) -> float:
     scaling = str(OmegaConf.select(_root_, "material.scaling", default="per_length"))
     if scaling.endswith("thesis"):  # the Enum member or its name
         return v
-    n0 = int(OmegaConf.select(_root_, "material.thesis_n", default=12))
+    n0 = int(OmegaConf.select(_root_, "material.thesis_n", default=_defaults.THESIS_N))
     length = OmegaConf.select(_root_, "lattice.length")
     if length is None:
         raise ValueError("tb_per_node: a per-node value needs lattice.length to convert it")

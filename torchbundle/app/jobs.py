@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..defaults import GTOL
 from ..io import atomic_write
 
 log = logging.getLogger("torchbundle")
@@ -194,7 +195,7 @@ def breakthrough_np02(cfg, outdir: Path) -> dict:
     from ..analysis import plots
 
     p = _params(cfg, {"n": None, "np": 0.2, "loads": [0.5, 0.55, 0.6, 0.65, 0.7, 0.8],
-                      "seeds": [0, 1, 2, 3, 4, 5], "level": 0.5, "gtol": 1e-5, "max_iter": 3000,
+                      "seeds": [0, 1, 2, 3, 4, 5], "level": 0.5, "gtol": GTOL, "max_iter": 3000,
                       "time_limit": 45.0, "path": True, "animate": True})
     outdir = Path(outdir)
     lat_cfg = OmegaConf.to_container(cfg.lattice, resolve=True)
@@ -256,7 +257,7 @@ def phase_diagram_asm(cfg, outdir: Path) -> dict:
     from ..analysis import plots
     from ..analysis.classify import classify
 
-    p = _params(cfg, {"n": None, "nx": [0.0, 0.2, 0.4, 0.6, 0.8], "np": [0.0, 0.1, 0.2], "seed": 0, "gtol": 1e-5,
+    p = _params(cfg, {"n": None, "nx": [0.0, 0.2, 0.4, 0.6, 0.8], "np": [0.0, 0.1, 0.2], "seed": 0, "gtol": GTOL,
                       "max_iter": 3000, "time_limit": 240.0})
     outdir = Path(outdir)
     lat_cfg = OmegaConf.to_container(cfg.lattice, resolve=True)

@@ -15,8 +15,6 @@ defaults:
   - override /bc: clamped_clamped
 
 name: custom_term
-lattice:
-  length: 1.4  # the per-node calibration's length
 loads:
   nx: 0.6
   np: 0.0

@@ -8,5 +8,6 @@ _target_: torchbundle.AxisymmetricLattice
 l: 5
 m: 15
 n: 12
-length: 1.15
+# the material's calibrated length (material.lattice_length: 1.15 per_length, 1.4 thesis_per_node)
+length: ${material.lattice_length.axisymmetric}
 radius: 1.0

@@ -8,6 +8,7 @@ _target_: torchbundle.CartesianLattice
 l: 5
 m: 5
 n: 12
-length: 1.9
+# the material's calibrated length (material.lattice_length: 1.9 per_length, 2.5 thesis_per_node)
+length: ${material.lattice_length.cartesian}
 width: 1.0
 height: 1.0

@@ -1,5 +1,4 @@
 # Damped Newton on the assembled sparse Hessian (torchbundle.minimize(method="newton")): single filaments.
 method: newton
-gtol: 1.0e-5
 max_iter: 10000
 time_limit: null

@@ -1,6 +1,5 @@
 # Trust-region Newton-Krylov on Hessian-vector products, block-preconditioned
 # (torchbundle.minimize(method="newton_krylov"): what auto runs on every bundle).
 method: newton_krylov
-gtol: 1.0e-5
 max_iter: 10000
 time_limit: null

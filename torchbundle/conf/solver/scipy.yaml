@@ -1,6 +1,5 @@
 # SciPy L-BFGS-B through the torch bridge (docs/model.md §5).
 method: scipy
-gtol: 1.0e-5
 max_iter: 10000
 time_limit: null
 # The variables of L-BFGS: edges (the angles q) or joints (the turn at each

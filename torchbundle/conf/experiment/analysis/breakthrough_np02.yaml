@@ -14,8 +14,6 @@ defaults:
   - override /render: "off"
 
 name: breakthrough_np02
-lattice:
-  length: 1.4  # the per-node calibration's length
 job: torchbundle.app.jobs.breakthrough_np02
 loads:
   nx: 0.6
@@ -26,7 +24,6 @@ params:
   loads: [0.5, 0.55, 0.6, 0.65, 0.7, 0.8]
   seeds: [0, 1, 2, 3, 4, 5]
   level: 0.5
-  gtol: 1.0e-5
   max_iter: 3000
   time_limit: 45.0
   path: true

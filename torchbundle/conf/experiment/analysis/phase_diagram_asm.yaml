@@ -10,14 +10,11 @@ defaults:
   - override /render: "off"
 
 name: phase_diagram_asm
-lattice:
-  length: 1.4  # the per-node calibration's length
 job: torchbundle.app.jobs.phase_diagram_asm
 params:
   n: null
   nx: [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8]
   np: [0.0, 0.05, 0.1, 0.15, 0.2]
   seed: 0
-  gtol: 1.0e-5
   max_iter: 3000
   time_limit: 240.0

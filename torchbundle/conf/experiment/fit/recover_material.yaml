@@ -14,8 +14,6 @@ defaults:
   - override /render: "off"
 
 name: recover_material
-lattice:
-  length: 1.4  # the per-node calibration's length
 job: torchbundle.app.jobs.recover_material
 params:
   l: 2

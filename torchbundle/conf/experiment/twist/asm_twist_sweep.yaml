@@ -15,8 +15,7 @@ defaults:
 
 name: asm_twist_sweep
 job: torchbundle.app.jobs.twist_sweep
-lattice:
-  length: 1.4
+lattice:  # length 1.4, the per-node calibration's (material.lattice_length)
   l: 5
   m: 15
 loads:
