@@ -107,7 +107,8 @@ def test_defaults_and_schema():
             if k != "defaults":
                 assert OmegaConf.to_container(cfg[group], resolve=False)[k] == v, (group, k)
     for k, v in OmegaConf.load(CONF / "material" / "per_length.yaml").items():
-        assert cfg.material[k] == v and (isinstance(cfg.material[k], float) or k in ("scaling", "cut", "lattice_length")), k
+        assert cfg.material[k] == v, k
+        assert isinstance(cfg.material[k], float) or k in ("scaling", "cut", "lattice_length"), k
     # the lattice's length is the material's calibrated one (tests/test_defaults.py checks every preset)
     assert cfg.lattice.length == cfg.material.lattice_length.axisymmetric == 1.15
     assert str(cfg.material.scaling.value) == "per_length" and str(cfg.material.cut.value) == "achiral"

@@ -168,8 +168,9 @@ PHASES = {
 # The values this search chose: the 2026 per-node calibration (material=thesis_per_node,
 # tb.defaults.THESIS_PER_NODE, its material and its lengths).
 CHOSEN = {k: getattr(tb.defaults.THESIS_PER_NODE, k) for k in ("b_int", "b_ext", "k", "c1", "c2", "c3")}
-CHOSEN_LATTICE = {"axisymmetric": dict(size=(5, 15), n=12, length=tb.defaults.THESIS_PER_NODE.lattice_length["axisymmetric"]),
-                  "cartesian": dict(size=(5, 5), n=12, length=tb.defaults.THESIS_PER_NODE.lattice_length["cartesian"])}
+_LENGTH = tb.defaults.THESIS_PER_NODE.lattice_length
+CHOSEN_LATTICE = {"axisymmetric": dict(size=(5, 15), n=12, length=_LENGTH["axisymmetric"]),
+                  "cartesian": dict(size=(5, 5), n=12, length=_LENGTH["cartesian"])}
 # Scenario configs that override a lattice value (torchbundle/conf/experiment/thesis/).
 SCENARIO_LATTICE = {"fig6_4_internal": dict(length=3.2)}
 
