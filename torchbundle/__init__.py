@@ -11,6 +11,7 @@ The public API is ``__all__``, listed with its docstrings in docs/api.md
 ``tb.fit(...)`` and ``tb.continuation(...)``, which call the function of that
 name in the module ``tb.fit`` / ``tb.continuation``.
 """
+from . import defaults  # tb.defaults: the material presets, choice lists and tolerances
 from .boundary import BoundaryCondition, Clamped, ClampedJoint, Pinned
 from .energy import (AxialLoad, Bending, Containment, EnergyTerm, NonOverlap, PinchLoad, RadialPinchLoad,
                      RotationLoad, Springs)
@@ -51,7 +52,8 @@ __all__ = [
     # results on disk
     "load_result", "ResultFileError",
     # the modules with public names of their own (tb.<module>.<name>)
-    "analysis", "compiling", "continuation", "energy", "fit", "geometry", "implicit", "io", "render", "solvers",
+    "analysis", "compiling", "continuation", "defaults", "energy", "fit", "geometry", "implicit", "io", "render",
+    "solvers",
     "stability", "testing", "twist",
     "__version__",
 ]
