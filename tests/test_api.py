@@ -41,7 +41,7 @@ def test_all_is_complete_and_exists():
     public = {n for n, v in vars(tb).items() if not n.startswith("_") and getattr(v, "__module__", "").startswith(
         "torchbundle") and (inspect.isclass(v) or inspect.isfunction(v))}
     assert public - set(tb.__all__) == {"compile"}  # kept, left out on purpose (test below)
-    modules = {n for n, v in vars(tb).items() if isinstance(v, types.ModuleType) and not n.startswith("_")}
+    modules = {n for n, v in vars(tb).items() if isinstance(v, types.ModuleType) and not n.startswith(("_", "@"))}
     assert modules - set(tb.__all__) <= HOMES
     assert not HOMES & set(tb.__all__)
 

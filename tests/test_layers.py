@@ -16,7 +16,7 @@ PKG = Path(torchbundle.__file__).resolve().parent
 
 #: (layer, the modules in it, dotted below torchbundle; a sub-package stands for its modules).
 LAYERS = [
-    ("base", ["_checks", "_optional", "_version", "_compat", "_modules"]),
+    ("base", ["_checks", "_optional", "_version", "_compat", "_modules", "defaults"]),
     ("lattice", ["lattice"]),
     ("geometry", ["geometry"]),
     ("energy", ["energy", "boundary"]),

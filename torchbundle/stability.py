@@ -30,7 +30,7 @@ import torch
 
 from ._checks import check_number, check_real
 from .model import Model, detached
-from .solvers.operators import HessianOperator  # noqa: F401  tb.stability.HessianOperator: one builder of H v
+from .solvers.operators import BlockPreconditioner, HessianOperator, lowest_eigenpairs
 
 EIG_METHODS = ("auto", "dense", "eigsh", "lobpcg")
 
@@ -139,8 +139,6 @@ def lowest_eigenvalues(model: Model, q: torch.Tensor | None = None, k: int = 1, 
 def _lobpcg(model, q, op: HessianOperator, k: int, tol: float, max_iter, seed: int):
     """LOBPCG preconditioned by the per-filament blocks (:mod:`torchbundle.solvers.operators`),
     to a residual ``tol`` times the Hessian's scale; a residual above it raises."""
-    from .solvers.operators import BlockPreconditioner, lowest_eigenpairs
-
     prec = BlockPreconditioner(model)
     prec.update(q)
     max_iter = 500 if max_iter is None else max_iter

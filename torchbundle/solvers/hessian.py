@@ -28,11 +28,54 @@ treating every filament as coupled (the dense Hessian, ``2 F n`` products).
 from __future__ import annotations
 
 
+import time
+
 import numpy as np
 import scipy.sparse as sp
 import torch
 
 from ..model import Model
+
+
+# A double-backward graph of the energy holds about this many arrays of the
+# state's size per scene of the batch (an estimate, for bounding memory).
+GRAPH_ARRAYS = 64
+# Bytes one chunk of batched products may hold. Small on purpose: a batch
+# gains only while its arrays stay in cache (docs/solvers.md, "Scale"), and a
+# chunk is the granularity at which the time limit is checked.
+PRODUCT_MEMORY = 8 * 2**20
+
+
+def probe_chunk(N: int, itemsize: int, memory: int = PRODUCT_MEMORY) -> int:
+    """How many products one batch may hold within ``memory`` bytes."""
+    return max(1, int(memory) // max(1, GRAPH_ARRAYS * N * itemsize))
+
+
+def batched_products(model, q: torch.Tensor, V: torch.Tensor, *, memory: int = PRODUCT_MEMORY,
+                     deadline: float | None = None) -> torch.Tensor:
+    """``H(q) v`` for each row of ``V`` (P, 2, F, n), (P, 2, F, n).
+
+    The state is repeated along a batch dimension and the energy of the batch
+    differentiated twice; ``memory`` bounds the bytes one chunk's graph holds
+    (:func:`probe_chunk`). With a ``deadline`` (``time.perf_counter()`` value) a
+    :class:`TimeoutError` is raised between chunks once it has passed.
+    (The same cost as ``is_grads_batched``, without its vmap machinery.)"""
+    chunk = min(V.shape[0], probe_chunk(int(q.numel()), q.element_size(), memory))
+    out = []
+    with torch.enable_grad():
+        for i in range(0, V.shape[0], chunk):
+            if deadline is not None and time.perf_counter() > deadline:
+                raise TimeoutError("time limit reached during batched Hessian-vector products")
+            block = V[i:i + chunk].to(dtype=q.dtype, device=q.device)
+            Q = q.detach().expand((block.shape[0],) + tuple(q.shape)).clone().requires_grad_(True)
+            (G,) = torch.autograd.grad(model._energy_eager(Q).sum(), Q, create_graph=True)
+            if not G.requires_grad:  # an energy linear in q
+                out.append(torch.zeros_like(block))
+                continue
+            (hv,) = torch.autograd.grad((G * block).sum(), Q)
+            out.append(hv.detach())
+    return torch.cat(out)
+
 
 
 def filament_graph(lattice) -> list[set[int]]:
@@ -95,7 +138,7 @@ class HessianAssembler:
             products), for terms that couple filaments beyond the lattice's
             neighbours. Chosen automatically after a failed check.
         memory: the bytes one batch of products may hold
-            (:func:`~.operators.probe_chunk`; it bounds the batch's graph,
+            (:func:`probe_chunk`; it bounds the batch's graph,
             not the result).
     """
 
@@ -106,8 +149,6 @@ class HessianAssembler:
         lat = model.lattice
         self.F, self.n = lat.num_filaments, lat.n
         self.N = 2 * self.F * self.n
-        from .operators import PRODUCT_MEMORY
-
         self.memory = int(PRODUCT_MEMORY if memory is None else memory)
         self.products = 0
         self.checked = False
@@ -156,30 +197,9 @@ class HessianAssembler:
         return int(self.probes.shape[0])
 
     def products_at(self, q: torch.Tensor, V: torch.Tensor) -> torch.Tensor:
-        """``H(q) v`` for each row ``v`` of ``V`` (P, 2, F, n), batched, (P, 2, F, n).
-
-        The state is repeated along a batch dimension and the energy of the
-        batch differentiated twice (the model's terms take any leading batch
-        shape), which costs the same as ``is_grads_batched`` without its
-        vmap machinery."""
-        model = self.model
-        V = V.to(dtype=q.dtype, device=q.device)
-        from .operators import probe_chunk
-
-        chunk = min(V.shape[0], probe_chunk(self.N, q.element_size(), self.memory))
-        out = []
-        with torch.enable_grad():
-            for i in range(0, V.shape[0], chunk):
-                block = V[i:i + chunk]
-                Q = q.detach().expand((block.shape[0],) + tuple(q.shape)).clone().requires_grad_(True)
-                (G,) = torch.autograd.grad(model._energy_eager(Q).sum(), Q, create_graph=True)
-                if not G.requires_grad:  # an energy linear in q
-                    out.append(torch.zeros_like(block))
-                    continue
-                (hv,) = torch.autograd.grad((G * block).sum(), Q)
-                out.append(hv.detach())
+        """``H(q) v`` for each row ``v`` of ``V`` (P, 2, F, n), batched, (P, 2, F, n) (:func:`batched_products`)."""
         self.products += V.shape[0]
-        return torch.cat(out)
+        return batched_products(self.model, q, V, memory=self.memory)
 
     def assemble(self, q: torch.Tensor, check: bool = True) -> sp.csr_matrix:
         """The symmetric (N, N) Hessian at ``q`` (2, F, n), float64 CSR.

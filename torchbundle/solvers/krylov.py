@@ -35,7 +35,8 @@ import torch
 
 from ._track import _attach_partial, _Converged, _finish, _Tracker, accepted_step
 from .memory import MemoryGuard, MemoryLimitError, refuse_if_over
-from .operators import GRAPH_ARRAYS, BlockPreconditioner, HessianOperator
+from .hessian import GRAPH_ARRAYS
+from .operators import BlockPreconditioner, HessianOperator
 from .result import IterationInfo, grad_rms
 
 

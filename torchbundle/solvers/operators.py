@@ -29,7 +29,7 @@ import time
 import numpy as np
 import torch
 
-from .hessian import distance1_colouring, filament_graph
+from .hessian import PRODUCT_MEMORY, batched_products, distance1_colouring, filament_graph, probe_chunk
 
 
 class HessianOperator:
@@ -89,45 +89,6 @@ class HessianOperator:
             return self.matvec(torch.from_numpy(x.copy())).cpu().numpy().astype(np.float64)
 
         return LinearOperator((self.size, self.size), matvec=mv, matmat=mv, rmatvec=mv, dtype=np.float64)
-
-
-# A double-backward graph of the energy holds about this many arrays of the
-# state's size per scene of the batch (an estimate, for bounding memory).
-GRAPH_ARRAYS = 64
-# Bytes one chunk of batched products may hold. Small on purpose: a batch
-# gains only while its arrays stay in cache (docs/solvers.md, "Scale"), and a
-# chunk is the granularity at which the time limit is checked.
-PRODUCT_MEMORY = 8 * 2**20
-
-
-def probe_chunk(N: int, itemsize: int, memory: int = PRODUCT_MEMORY) -> int:
-    """How many products one batch may hold within ``memory`` bytes."""
-    return max(1, int(memory) // max(1, GRAPH_ARRAYS * N * itemsize))
-
-
-def batched_products(model, q: torch.Tensor, V: torch.Tensor, *, memory: int = PRODUCT_MEMORY,
-                     deadline: float | None = None) -> torch.Tensor:
-    """``H(q) v`` for each row of ``V`` (P, 2, F, n), (P, 2, F, n).
-
-    The state is repeated along a batch dimension and the energy of the batch
-    differentiated twice; ``memory`` bounds the bytes one chunk's graph holds
-    (:func:`probe_chunk`). With a ``deadline`` (``time.perf_counter()`` value) a
-    :class:`TimeoutError` is raised between chunks once it has passed."""
-    chunk = min(V.shape[0], probe_chunk(int(q.numel()), q.element_size(), memory))
-    out = []
-    with torch.enable_grad():
-        for i in range(0, V.shape[0], chunk):
-            if deadline is not None and time.perf_counter() > deadline:
-                raise TimeoutError("time limit reached while forming the preconditioner")
-            block = V[i:i + chunk].to(dtype=q.dtype, device=q.device)
-            Q = q.detach().expand((block.shape[0],) + tuple(q.shape)).clone().requires_grad_(True)
-            (G,) = torch.autograd.grad(model._energy_eager(Q).sum(), Q, create_graph=True)
-            if not G.requires_grad:  # an energy linear in q
-                out.append(torch.zeros_like(block))
-                continue
-            (hv,) = torch.autograd.grad((G * block).sum(), Q)
-            out.append(hv.detach())
-    return torch.cat(out)
 
 
 class BlockPreconditioner:
