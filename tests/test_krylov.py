@@ -193,6 +193,18 @@ def test_time_limit_holds_inside_a_step():
     assert wall <= 1.1 * limit + 0.5  # one product past the limit, and the result's energies
 
 
+def test_time_limit_holds_inside_the_assembled_newtons_assembly():
+    lat = tb.AxisymmetricLattice(5, 15, 24, 1.15)
+    model = tb.Model(lat, [tb.Bending(0.01, 0.1), tb.Springs(0.15, 0.03), tb.NonOverlap(0.1, 4.0),
+                           tb.AxialLoad(0.5)], boundary=[tb.ClampedJoint(), tb.Pinned(100.0)])
+    limit = 1.0
+    t = time.perf_counter()
+    res = tb.minimize(model, model.initial_state(0), method="newton", gtol=1e-12, time_limit=limit)
+    wall = time.perf_counter() - t
+    assert res.status == "not_converged" and "time_limit" in res.message
+    assert wall <= 1.1 * limit + 0.5
+
+
 def test_memory_limit_stops_with_a_clear_status():
     model = bundle("axisymmetric", n=6)
     res = tb.minimize(model, model.initial_state(0), method="newton_krylov", gtol=1e-10, memory_limit=1.0)

@@ -82,7 +82,11 @@ def certify(model, q: torch.Tensor, *, assembler: HessianAssembler | None = None
     if H is None:
         asm = assembler if assembler is not None else HessianAssembler(model)
         if asm.num_products <= max_products:
-            H = asm.assemble(q)
+            asm.deadline = deadline
+            try:
+                H = asm.assemble(q)
+            finally:
+                asm.deadline = None
     start = None if v0 is None else v0.detach().reshape(-1).cpu().to(torch.float64).numpy()
     if start is not None and not np.any(start):
         start = None

@@ -152,6 +152,7 @@ class HessianAssembler:
         self.memory = int(PRODUCT_MEMORY if memory is None else memory)
         self.products = 0
         self.checked = False
+        self.deadline: float | None = None
         self._build(dense)
 
     def _build(self, dense: bool) -> None:
@@ -197,9 +198,11 @@ class HessianAssembler:
         return int(self.probes.shape[0])
 
     def products_at(self, q: torch.Tensor, V: torch.Tensor) -> torch.Tensor:
-        """``H(q) v`` for each row ``v`` of ``V`` (P, 2, F, n), batched, (P, 2, F, n) (:func:`batched_products`)."""
+        """``H(q) v`` for each row ``v`` of ``V`` (P, 2, F, n), batched, (P, 2, F, n) (:func:`batched_products`).
+        Raises :class:`TimeoutError` between chunks once :attr:`deadline` (a
+        ``time.perf_counter()`` value, None by default) has passed."""
         self.products += V.shape[0]
-        return batched_products(self.model, q, V, memory=self.memory)
+        return batched_products(self.model, q, V, memory=self.memory, deadline=self.deadline)
 
     def assemble(self, q: torch.Tensor, check: bool = True) -> sp.csr_matrix:
         """The symmetric (N, N) Hessian at ``q`` (2, F, n), float64 CSR.

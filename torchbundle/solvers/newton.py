@@ -52,6 +52,7 @@ def newton(model, q0, *, gtol: float, max_iter: int, time_limit: float | None, c
             return _finish(model, tracker, q0, False, 0, t0, f"stopped: {exc}", "newton", [], on_nonfinite,
                            hit_max_iter=True)
     asm = assembler if assembler is not None else HessianAssembler(model)
+    asm.deadline = None if time_limit is None else t0 + time_limit  # the assembly stops at the limit too
     dt, dev = model.dtype, model.device
     shape = tuple(q0.shape)
     N = int(np.prod(shape))
@@ -132,11 +133,15 @@ def newton(model, q0, *, gtol: float, max_iter: int, time_limit: float | None, c
     except _Converged:
         converged = not tracker.timed_out
         message = "converged: gradient RMS <= gtol" if converged else f"reached time_limit={time_limit}s"
+    except TimeoutError as exc:
+        tracker.timed_out = True
+        message = f"reached time_limit={time_limit}s ({exc})"
     except KeyboardInterrupt as exc:
         _attach_partial(exc, model, tracker, q0, it, t0, "newton", history)
         raise
     res = _finish(model, tracker, q0, converged, it, t0, message, "newton", history, on_nonfinite,
                   hit_max_iter=it >= max_iter)
+    asm.deadline = None  # the certificate that reuses the assembler keeps its own clock
     res._assembler = asm
     return res
 
